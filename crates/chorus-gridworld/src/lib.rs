@@ -1,0 +1,1 @@
+//! Grid worlds: the climbing grid game and Predator-Prey.

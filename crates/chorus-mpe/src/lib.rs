@@ -1,0 +1,1 @@
+//! Particle worlds (multi-agent particle environments).
