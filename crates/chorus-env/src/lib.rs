@@ -13,6 +13,7 @@
 //! observation sizes (speaker–listener) the tail of the shorter rows is zero. Rewards are written
 //! per agent into a slice of length `n_agents`. Nothing here allocates per step.
 
+pub mod batch;
 pub mod error;
 pub mod matrix;
 pub mod render;

@@ -1,0 +1,1 @@
+//! Batched environments (being written).
