@@ -1,0 +1,240 @@
+//! Hand-computed checks of the physics core: one step in each integration order, contact force
+//! values, wall rules and the two action conventions.
+
+use chorus_mpe::world::{penetration, softplus};
+use chorus_mpe::{
+    ActionConvention, ContactDenominator, Entity, Integration, WallRule, World, WorldParams,
+};
+
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol
+}
+
+/// One agent far from everything else, so no contact matters.
+fn lone(params: WorldParams, size: f64, mass: f64, pos: [f64; 2], vel: [f64; 2]) -> World {
+    let mut a = Entity::agent(size, mass);
+    a.pos = pos;
+    a.vel = vel;
+    World::new(params, vec![a])
+}
+
+#[test]
+fn original_order_damps_pushes_then_moves_with_new_velocity() {
+    // Placement agent: mass 0.4, accel 4, damping 0.8. v = 0.5·0.2 + 4/0.4·0.1 = 1.1, p = 0.11.
+    let mut w = lone(
+        WorldParams::thesis(WallRule::None),
+        0.045,
+        0.4,
+        [0.0, 0.0],
+        [0.5, -0.25],
+    );
+    w.set_action_force(0, ActionConvention::OneHot.force(1, 4.0));
+    w.step();
+    let e = &w.entities[0];
+    assert!(close(e.vel[0], 1.1, 1e-12), "{:?}", e.vel);
+    assert!(close(e.vel[1], -0.05, 1e-12), "{:?}", e.vel);
+    assert!(close(e.pos[0], 0.11, 1e-12), "{:?}", e.pos);
+    assert!(close(e.pos[1], -0.005, 1e-12), "{:?}", e.pos);
+    // Held push: v ← 0.2 v + 1 converges to 1.25 (seed-code §1.3).
+    for _ in 0..60 {
+        w.set_action_force(0, ActionConvention::OneHot.force(1, 4.0));
+        w.step();
+    }
+    assert!(close(w.entities[0].vel[0], 1.25, 1e-9));
+}
+
+#[test]
+fn mpe2_order_moves_with_old_velocity_first() {
+    // mpe2: mass 1, damping 0.25, sensitivity 5. p = 0 + 0.5·0.1 = 0.05; v = 0.5·0.75 + 0.5.
+    let mut w = lone(WorldParams::mpe2(), 0.15, 1.0, [0.0, 1.0], [0.5, 0.0]);
+    w.set_action_force(0, ActionConvention::Mpe2.force(2, 5.0));
+    w.step();
+    let e = &w.entities[0];
+    assert!(
+        close(e.pos[0], 0.05, 1e-15) && e.pos[1] == 1.0,
+        "{:?}",
+        e.pos
+    );
+    assert!(
+        close(e.vel[0], 0.875, 1e-15) && e.vel[1] == 0.0,
+        "{:?}",
+        e.vel
+    );
+    // From rest, the first step never moves (peer-envs §6).
+    let mut w = lone(WorldParams::mpe2(), 0.15, 1.0, [0.3, -0.2], [0.0, 0.0]);
+    w.set_action_force(0, ActionConvention::Mpe2.force(4, 5.0));
+    w.step();
+    assert_eq!(w.entities[0].pos, [0.3, -0.2]);
+    assert_eq!(w.entities[0].vel, [0.0, 0.5]);
+}
+
+#[test]
+fn max_speed_clamps_after_the_force() {
+    let mut p = WorldParams::mpe2();
+    p.damping = 0.0;
+    let mut w = lone(p, 0.1, 1.0, [0.0, 0.0], [0.0, 0.0]);
+    w.entities[0].max_speed = Some(0.3);
+    w.set_action_force(0, [3.0, 4.0]); // v = (0.3, 0.4), speed 0.5 → scaled to 0.3
+    w.step();
+    assert!(close(w.entities[0].vel[0], 0.18, 1e-15));
+    assert!(close(w.entities[0].vel[1], 0.24, 1e-15));
+}
+
+#[test]
+fn softplus_follows_numpy_branches() {
+    assert_eq!(softplus(0.0), std::f64::consts::LN_2);
+    assert_eq!(softplus(-1000.0), 0.0);
+    assert!(close(softplus(10.0), 10.0 + (-10.0f64).exp().ln_1p(), 0.0));
+    assert!(close(softplus(-2.0), 0.126_928_011_042_972_1, 1e-15));
+    // Apart by 0.05 with k = 1e-3: tiny but not zero.
+    let far = penetration(0.35, 0.3, 1e-3);
+    assert!(far > 0.0 && far < 1e-23, "{far}");
+}
+
+#[test]
+fn contact_force_for_a_chosen_overlap() {
+    // mpe2: radii 0.15, distance 0.29 → z = 10, pen = 1e-3·(10 + log1p(e^-10)), F = 100·pen.
+    let mut a = Entity::agent(0.15, 1.0);
+    let mut b = Entity::agent(0.15, 1.0);
+    a.pos = [0.29, 0.0];
+    b.pos = [0.0, 0.0];
+    let w = World::new(WorldParams::mpe2(), vec![a.clone(), b.clone()]);
+    let f = w.contact_force(0, 1).unwrap();
+    assert!(close(f[0], 1.000_004_539_889_921_8, 1e-13), "{f:?}");
+    assert_eq!(f[1], 0.0);
+    // Authors' copy: radii 0.045, distance 0.08, k = 5e-3, Δ/(dist + 1e-6).
+    a.size = 0.045;
+    b.size = 0.045;
+    a.pos = [0.0, 0.08];
+    let w = World::new(WorldParams::thesis(WallRule::None), vec![a, b]);
+    let f = w.contact_force(0, 1).unwrap();
+    assert!(close(f[1], 1.063_450_712_387_581, 1e-12), "{f:?}");
+    assert_eq!(f[0], 0.0);
+    assert_eq!(
+        w.params.contact_denominator,
+        ContactDenominator::DistPlusEpsilon
+    );
+}
+
+#[test]
+fn coincident_colliders_nan_in_mpe2_finite_in_authors_copy() {
+    let a = Entity::agent(0.05, 1.0);
+    let w = World::new(WorldParams::mpe2(), vec![a.clone(), a.clone()]);
+    assert!(w.contact_force(0, 1).unwrap()[0].is_nan());
+    let w = World::new(WorldParams::thesis(WallRule::None), vec![a.clone(), a]);
+    assert_eq!(w.contact_force(0, 1).unwrap(), [0.0, 0.0]);
+}
+
+#[test]
+fn contacts_are_pairwise_equal_and_opposite_and_skip_non_colliders() {
+    let mut es = Vec::new();
+    for x in [0.0, 0.25, 0.5] {
+        let mut e = Entity::agent(0.15, 1.0);
+        e.pos = [x, 0.0];
+        es.push(e);
+    }
+    let mut lm = Entity::landmark(0.5);
+    lm.pos = [0.25, 0.0];
+    es.push(lm);
+    let mut w = World::new(WorldParams::mpe2(), es);
+    let f01 = w.contact_force(0, 1).unwrap();
+    let f02 = w.contact_force(0, 2).unwrap();
+    let f12 = w.contact_force(1, 2).unwrap();
+    assert!(w.contact_force(0, 3).is_none());
+    w.step();
+    // v = (F/m)·dt, in ascending order of the other entity.
+    assert_eq!(w.entities[0].vel[0], ((f01[0] + f02[0]) / 1.0) * 0.1);
+    assert_eq!(w.entities[1].vel[0], ((-f01[0] + f12[0]) / 1.0) * 0.1);
+    assert_eq!(w.entities[2].vel[0], ((-f02[0] + -f12[0]) / 1.0) * 0.1);
+    assert_eq!(w.entities[1].vel[0], 0.0); // symmetric neighbours cancel
+    assert_eq!(w.entities[3].vel, [0.0, 0.0]);
+    assert_eq!(w.entities[3].pos, [0.25, 0.0]);
+}
+
+#[test]
+fn blocking_walls_stop_at_wall_minus_size() {
+    // v = 1.25 after the push; temp = 0.9 + 0.125 + 0.045 > 1 → v = 0, x = 1 − 0.045.
+    let mut w = lone(
+        WorldParams::thesis(WallRule::Blocking),
+        0.045,
+        0.4,
+        [0.9, -0.9],
+        [1.25, -1.25],
+    );
+    w.set_action_force(0, ActionConvention::OneHot.force(1, 4.0));
+    w.step();
+    assert_eq!(w.entities[0].pos[0], 1.0 - 0.045);
+    assert_eq!(w.entities[0].vel[0], 0.0);
+    // y: v = −0.25, temp = −0.925 − 0.045 = −0.97 > −1: moves freely.
+    assert!(close(w.entities[0].pos[1], -0.925, 1e-12));
+    assert!(close(w.entities[0].vel[1], -0.25, 1e-12));
+}
+
+#[test]
+fn blocking_walls_act_from_the_side_the_entity_is_on() {
+    // Outside the arena at x = 1.2 moving inwards: the x = +1 wall holds it outside at 1 + size.
+    let mut w = lone(
+        WorldParams::thesis(WallRule::Blocking),
+        0.045,
+        0.4,
+        [1.2, 0.0],
+        [-10.0, 0.0],
+    );
+    w.step();
+    assert_eq!(w.entities[0].pos[0], 1.0 + 0.045);
+    // The clamp rule instead puts it back inside at 1 − size.
+    let mut w = lone(
+        WorldParams::thesis(WallRule::Clamp),
+        0.045,
+        0.4,
+        [1.2, 0.0],
+        [-10.0, 0.0],
+    );
+    w.step();
+    assert_eq!(w.entities[0].pos[0], 1.0 - 0.045);
+}
+
+#[test]
+fn clamp_walls_box_pushing() {
+    // Agent radius 0.04 at (-0.95, 0.95) pushed to −x with v = −1.5625: temp crosses → −0.96.
+    let mut w = lone(
+        WorldParams::thesis(WallRule::Clamp),
+        0.04,
+        0.4,
+        [-0.95, 0.95],
+        [-1.5625, 0.0],
+    );
+    w.set_action_force(0, ActionConvention::OneHot.force(2, 5.0));
+    w.step();
+    assert_eq!(w.entities[0].pos, [-1.0 + 0.04, 0.95]);
+    assert_eq!(w.entities[0].vel, [0.0, 0.0]);
+}
+
+#[test]
+fn action_conventions_are_mirror_images() {
+    assert_eq!(ActionConvention::OneHot.force(1, 4.0), [4.0, 0.0]);
+    assert_eq!(ActionConvention::OneHot.force(2, 4.0), [-4.0, 0.0]);
+    assert_eq!(ActionConvention::OneHot.force(3, 5.0), [0.0, 5.0]);
+    assert_eq!(ActionConvention::OneHot.force(4, 5.0), [0.0, -5.0]);
+    assert_eq!(ActionConvention::Mpe2.force(1, 5.0), [-5.0, 0.0]);
+    assert_eq!(ActionConvention::Mpe2.force(2, 5.0), [5.0, 0.0]);
+    assert_eq!(ActionConvention::Mpe2.force(3, 5.0), [0.0, -5.0]);
+    assert_eq!(ActionConvention::Mpe2.force(4, 5.0), [0.0, 5.0]);
+    assert_eq!(ActionConvention::Mpe2.force(0, 5.0), [0.0, 0.0]);
+}
+
+#[test]
+fn landmarks_never_move_and_integration_enum_is_exposed() {
+    let mut lm = Entity::landmark(0.05);
+    lm.pos = [0.1, 0.2];
+    lm.vel = [1.0, 1.0];
+    let mut w = World::new(WorldParams::mpe2(), vec![lm]);
+    w.set_action_force(0, [10.0, 10.0]);
+    w.step();
+    assert_eq!(w.entities[0].pos, [0.1, 0.2]);
+    assert_eq!(WorldParams::mpe2().integration, Integration::Mpe2);
+    assert_eq!(
+        WorldParams::thesis(WallRule::Clamp).integration,
+        Integration::Original
+    );
+}
