@@ -1,1 +1,184 @@
-fn main() {}
+//! `chorus`: the command-line front end. Thin commands over the crates; every error reaches
+//! `main` as an `anyhow::Error` and is printed as one line on stderr with a non-zero exit.
+
+/// Prints a line to stdout; a closed pipe (`chorus env list | head -1`) ends the program
+/// quietly instead of panicking, other write errors are returned.
+macro_rules! out {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = writeln!(std::io::stdout(), $($t)*) {
+            if e.kind() == std::io::ErrorKind::BrokenPipe {
+                std::process::exit(0);
+            }
+            return Err(anyhow::Error::from(e).context("writing to stdout"));
+        }
+    }};
+}
+
+mod bench;
+mod episode;
+mod image;
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+/// Chorus: cooperative multi-agent reinforcement learning.
+#[derive(Parser, Debug)]
+#[command(name = "chorus", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Environments: list, replay, render and benchmark them.
+    #[command(subcommand)]
+    Env(EnvCommand),
+}
+
+#[derive(Subcommand, Debug)]
+enum EnvCommand {
+    /// Lists every environment and preset with its sizes.
+    List(ListArgs),
+    /// Plays one episode and writes its JSON trajectory.
+    Rollout(RolloutArgs),
+    /// Draws a state as PNG, or an episode as an animated GIF.
+    Render(RenderArgs),
+    /// Measures environment steps per second under uniformly random actions.
+    Bench(BenchArgs),
+}
+
+#[derive(Args, Debug)]
+struct ListArgs {
+    /// Print the registry as JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Which environment to build.
+#[derive(Args, Debug, Clone)]
+pub struct EnvSelect {
+    /// Environment name (see `chorus env list`).
+    pub env: String,
+    /// Preset of the environment (default: the first one listed).
+    #[arg(long, short)]
+    pub preset: Option<String>,
+    /// Configuration overrides as a JSON object, e.g. '{"k": -10}'.
+    #[arg(long, value_name = "JSON")]
+    pub config: Option<String>,
+}
+
+/// Where an episode starts and which actions it takes.
+#[derive(Args, Debug, Clone)]
+pub struct EpisodeArgs {
+    /// Seed of the start state and of the random actions.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Start from this explicit state (JSON, the environment's state format).
+    #[arg(long, value_name = "FILE")]
+    pub state: Option<PathBuf>,
+    /// Per-step actions: a JSON list with one list of per-agent action indices per step.
+    /// Without it the agents act uniformly at random from the seed.
+    #[arg(long, value_name = "FILE")]
+    pub actions: Option<PathBuf>,
+    /// Number of steps (default: the actions file's length, else the episode limit). The
+    /// episode stops early when it terminates or is truncated.
+    #[arg(long)]
+    pub steps: Option<usize>,
+}
+
+#[derive(Args, Debug)]
+struct RolloutArgs {
+    #[command(flatten)]
+    select: EnvSelect,
+    #[command(flatten)]
+    episode: EpisodeArgs,
+    /// Moves of the scripted entities (Predator-Prey's preys), one list per step in the agents'
+    /// action numbering.
+    #[arg(long, value_name = "FILE")]
+    prey_actions: Option<PathBuf>,
+    /// Output JSON file.
+    #[arg(long, short)]
+    out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+struct RenderArgs {
+    #[command(flatten)]
+    select: EnvSelect,
+    #[command(flatten)]
+    episode: EpisodeArgs,
+    /// Moves of the scripted entities (Predator-Prey's preys), as for `rollout`.
+    #[arg(long, value_name = "FILE")]
+    prey_actions: Option<PathBuf>,
+    /// Output image: `.png` draws the state after `--steps` steps (default 0), `.gif` animates
+    /// the episode.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// GIF frame delay in milliseconds.
+    #[arg(long, default_value_t = 150)]
+    delay_ms: u32,
+    /// Leave out the caption (step, reward, return, oracle sentences) under each frame.
+    #[arg(long)]
+    no_caption: bool,
+}
+
+#[derive(Args, Debug)]
+struct BenchArgs {
+    #[command(flatten)]
+    select: EnvSelect,
+    /// Number of environment copies stepped together.
+    #[arg(long, short, default_value_t = 1)]
+    batch: usize,
+    /// Threads the batch is split over.
+    #[arg(long, short, default_value_t = 1)]
+    threads: usize,
+    /// Batch steps to time (each advances all copies); default: about 2M environment steps.
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Seed of the environments and of the pre-generated random actions.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Always step on all threads (no adaptive fallback to one thread when that is faster).
+    #[arg(long)]
+    fixed_threads: bool,
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Env(cmd) => match cmd {
+            EnvCommand::List(a) => episode::list(a.json),
+            EnvCommand::Rollout(a) => {
+                episode::rollout(&a.select, &a.episode, a.prey_actions.as_deref(), &a.out)
+            }
+            EnvCommand::Render(a) => image::render(
+                &a.select,
+                &a.episode,
+                a.prey_actions.as_deref(),
+                &a.out,
+                a.delay_ms,
+                !a.no_caption,
+            ),
+            EnvCommand::Bench(a) => bench::bench(
+                &a.select,
+                a.batch,
+                a.threads,
+                a.steps,
+                a.seed,
+                !a.fixed_threads,
+            ),
+        },
+    }
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        // One line: anyhow's `{:#}` joins the context chain with ": ".
+        let msg = format!("{e:#}").replace('\n', " ");
+        eprintln!("error: {msg}");
+        std::process::exit(1);
+    }
+}

@@ -144,6 +144,224 @@ impl Frame {
     }
 }
 
+/// Glyph rows of the built-in 5×7 bitmap font (bit 4 = leftmost pixel). Lower-case letters
+/// are drawn as capitals; characters without a glyph are drawn as `?`.
+fn glyph(ch: char) -> [u8; 7] {
+    match ch.to_ascii_uppercase() {
+        '0' => [
+            0b01110, 0b10001, 0b10011, 0b10101, 0b11001, 0b10001, 0b01110,
+        ],
+        '1' => [
+            0b00100, 0b01100, 0b00100, 0b00100, 0b00100, 0b00100, 0b01110,
+        ],
+        '2' => [
+            0b01110, 0b10001, 0b00001, 0b00010, 0b00100, 0b01000, 0b11111,
+        ],
+        '3' => [
+            0b11111, 0b00010, 0b00100, 0b00010, 0b00001, 0b10001, 0b01110,
+        ],
+        '4' => [
+            0b00010, 0b00110, 0b01010, 0b10010, 0b11111, 0b00010, 0b00010,
+        ],
+        '5' => [
+            0b11111, 0b10000, 0b11110, 0b00001, 0b00001, 0b10001, 0b01110,
+        ],
+        '6' => [
+            0b00110, 0b01000, 0b10000, 0b11110, 0b10001, 0b10001, 0b01110,
+        ],
+        '7' => [
+            0b11111, 0b00001, 0b00010, 0b00100, 0b01000, 0b01000, 0b01000,
+        ],
+        '8' => [
+            0b01110, 0b10001, 0b10001, 0b01110, 0b10001, 0b10001, 0b01110,
+        ],
+        '9' => [
+            0b01110, 0b10001, 0b10001, 0b01111, 0b00001, 0b00010, 0b01100,
+        ],
+        'A' => [
+            0b01110, 0b10001, 0b10001, 0b11111, 0b10001, 0b10001, 0b10001,
+        ],
+        'B' => [
+            0b11110, 0b10001, 0b10001, 0b11110, 0b10001, 0b10001, 0b11110,
+        ],
+        'C' => [
+            0b01110, 0b10001, 0b10000, 0b10000, 0b10000, 0b10001, 0b01110,
+        ],
+        'D' => [
+            0b11100, 0b10010, 0b10001, 0b10001, 0b10001, 0b10010, 0b11100,
+        ],
+        'E' => [
+            0b11111, 0b10000, 0b10000, 0b11110, 0b10000, 0b10000, 0b11111,
+        ],
+        'F' => [
+            0b11111, 0b10000, 0b10000, 0b11110, 0b10000, 0b10000, 0b10000,
+        ],
+        'G' => [
+            0b01110, 0b10001, 0b10000, 0b10111, 0b10001, 0b10001, 0b01111,
+        ],
+        'H' => [
+            0b10001, 0b10001, 0b10001, 0b11111, 0b10001, 0b10001, 0b10001,
+        ],
+        'I' => [
+            0b01110, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0b01110,
+        ],
+        'J' => [
+            0b00111, 0b00010, 0b00010, 0b00010, 0b00010, 0b10010, 0b01100,
+        ],
+        'K' => [
+            0b10001, 0b10010, 0b10100, 0b11000, 0b10100, 0b10010, 0b10001,
+        ],
+        'L' => [
+            0b10000, 0b10000, 0b10000, 0b10000, 0b10000, 0b10000, 0b11111,
+        ],
+        'M' => [
+            0b10001, 0b11011, 0b10101, 0b10101, 0b10001, 0b10001, 0b10001,
+        ],
+        'N' => [
+            0b10001, 0b10001, 0b11001, 0b10101, 0b10011, 0b10001, 0b10001,
+        ],
+        'O' => [
+            0b01110, 0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b01110,
+        ],
+        'P' => [
+            0b11110, 0b10001, 0b10001, 0b11110, 0b10000, 0b10000, 0b10000,
+        ],
+        'Q' => [
+            0b01110, 0b10001, 0b10001, 0b10001, 0b10101, 0b10010, 0b01101,
+        ],
+        'R' => [
+            0b11110, 0b10001, 0b10001, 0b11110, 0b10100, 0b10010, 0b10001,
+        ],
+        'S' => [
+            0b01111, 0b10000, 0b10000, 0b01110, 0b00001, 0b00001, 0b11110,
+        ],
+        'T' => [
+            0b11111, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100,
+        ],
+        'U' => [
+            0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b01110,
+        ],
+        'V' => [
+            0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b01010, 0b00100,
+        ],
+        'W' => [
+            0b10001, 0b10001, 0b10001, 0b10101, 0b10101, 0b10101, 0b01010,
+        ],
+        'X' => [
+            0b10001, 0b10001, 0b01010, 0b00100, 0b01010, 0b10001, 0b10001,
+        ],
+        'Y' => [
+            0b10001, 0b10001, 0b10001, 0b01010, 0b00100, 0b00100, 0b00100,
+        ],
+        'Z' => [
+            0b11111, 0b00001, 0b00010, 0b00100, 0b01000, 0b10000, 0b11111,
+        ],
+        ' ' => [0; 7],
+        '.' => [0, 0, 0, 0, 0, 0b01100, 0b01100],
+        ',' => [0, 0, 0, 0, 0b01100, 0b00100, 0b01000],
+        ':' => [0, 0b01100, 0b01100, 0, 0b01100, 0b01100, 0],
+        ';' => [0, 0b01100, 0b01100, 0, 0b01100, 0b00100, 0b01000],
+        '-' => [0, 0, 0, 0b11111, 0, 0, 0],
+        '+' => [0, 0b00100, 0b00100, 0b11111, 0b00100, 0b00100, 0],
+        '=' => [0, 0, 0b11111, 0, 0b11111, 0, 0],
+        '/' => [
+            0b00001, 0b00010, 0b00010, 0b00100, 0b01000, 0b01000, 0b10000,
+        ],
+        '(' => [
+            0b00010, 0b00100, 0b01000, 0b01000, 0b01000, 0b00100, 0b00010,
+        ],
+        ')' => [
+            0b01000, 0b00100, 0b00010, 0b00010, 0b00010, 0b00100, 0b01000,
+        ],
+        '[' => [
+            0b01110, 0b01000, 0b01000, 0b01000, 0b01000, 0b01000, 0b01110,
+        ],
+        ']' => [
+            0b01110, 0b00010, 0b00010, 0b00010, 0b00010, 0b00010, 0b01110,
+        ],
+        '%' => [
+            0b11000, 0b11001, 0b00010, 0b00100, 0b01000, 0b10011, 0b00011,
+        ],
+        '!' => [0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0, 0b00100],
+        '\'' => [0b00100, 0b00100, 0b01000, 0, 0, 0, 0],
+        '"' => [0b01010, 0b01010, 0, 0, 0, 0, 0],
+        '_' => [0, 0, 0, 0, 0, 0, 0b11111],
+        '<' => [
+            0b00010, 0b00100, 0b01000, 0b10000, 0b01000, 0b00100, 0b00010,
+        ],
+        '>' => [
+            0b01000, 0b00100, 0b00010, 0b00001, 0b00010, 0b00100, 0b01000,
+        ],
+        '#' => [
+            0b01010, 0b01010, 0b11111, 0b01010, 0b11111, 0b01010, 0b01010,
+        ],
+        '*' => [0, 0b00100, 0b10101, 0b01110, 0b10101, 0b00100, 0],
+        _ => [0b01110, 0b10001, 0b00001, 0b00010, 0b00100, 0, 0b00100],
+    }
+}
+
+/// Horizontal advance of one character of the built-in font at scale 1 (5 pixels + 1 gap).
+pub const GLYPH_ADVANCE: u32 = 6;
+/// Line height of the built-in font at scale 1 (7 pixels + 2 gap).
+pub const LINE_HEIGHT: u32 = 9;
+
+impl Frame {
+    /// Writes `s` with the built-in 5×7 bitmap font, top-left corner at `(x, y)`, each font
+    /// pixel drawn as a `scale × scale` square (clipped at the frame's border). `\n` starts a
+    /// new line. Captions (step, reward, oracle sentences) need no font file or dependency.
+    pub fn text(&mut self, x: i64, y: i64, s: &str, scale: u32, c: Rgb) {
+        let k = scale.max(1) as i64;
+        let (mut cx, mut cy) = (x, y);
+        for ch in s.chars() {
+            if ch == '\n' {
+                cx = x;
+                cy += LINE_HEIGHT as i64 * k;
+                continue;
+            }
+            for (row, bits) in glyph(ch).iter().enumerate() {
+                for col in 0..5 {
+                    if bits & (0b10000 >> col) != 0 {
+                        self.fill_rect(cx + col * k, cy + row as i64 * k, k, k, c);
+                    }
+                }
+            }
+            cx += GLYPH_ADVANCE as i64 * k;
+        }
+    }
+
+    /// Size `(width, height)` in pixels that [`Frame::text`] covers for `s` at `scale`.
+    pub fn text_size(s: &str, scale: u32) -> (u32, u32) {
+        let k = scale.max(1);
+        let lines = s.split('\n');
+        let (mut w, mut n) = (0u32, 0u32);
+        for l in lines {
+            w = w.max(l.chars().count() as u32 * GLYPH_ADVANCE);
+            n += 1;
+        }
+        (
+            w.saturating_sub(1) * k,
+            (n * LINE_HEIGHT).saturating_sub(2) * k,
+        )
+    }
+
+    /// This frame with a white band of `lines` below it, each written with [`Frame::text`]
+    /// (used for the step, reward and oracle sentences under rendered episodes).
+    pub fn with_caption(&self, lines: &[String], scale: u32) -> Frame {
+        if lines.is_empty() {
+            return self.clone();
+        }
+        let k = scale.max(1);
+        let band = lines.len() as u32 * LINE_HEIGHT * k + 4 * k;
+        let mut f = Frame::new(self.width, self.height + band, Rgb::WHITE);
+        f.rgb[..self.rgb.len()].copy_from_slice(&self.rgb);
+        for (i, l) in lines.iter().enumerate() {
+            let y = (self.height + 2 * k + i as u32 * LINE_HEIGHT * k) as i64;
+            f.text(2 * k as i64, y, l, k, Rgb::BLACK);
+        }
+        f
+    }
+}
+
 /// Maps a square world region (MPE's `[-extent, extent]²`, y up) onto a frame (y down).
 #[derive(Clone, Copy, Debug)]
 pub struct WorldView {
@@ -177,6 +395,35 @@ mod tests {
         assert_eq!(f.pixel(10, 10), Some(Rgb::BLACK));
         assert_eq!(f.pixel(0, 0), Some(Rgb::WHITE));
         assert_eq!(f.pixel(20, 0), None);
+    }
+
+    #[test]
+    fn text_draws_glyph_pixels() {
+        let mut f = Frame::new(30, 10, Rgb::WHITE);
+        f.text(0, 0, "1-", 1, Rgb::BLACK);
+        // '1': column 2 of every row is set, column 0 of row 0 is not.
+        for row in 0..7 {
+            assert_eq!(f.pixel(2, row), Some(Rgb::BLACK), "row {row}");
+        }
+        assert_eq!(f.pixel(0, 0), Some(Rgb::WHITE));
+        // '-' starts at x = 6: row 3 only.
+        assert_eq!(f.pixel(6, 3), Some(Rgb::BLACK));
+        assert_eq!(f.pixel(6, 2), Some(Rgb::WHITE));
+        assert_eq!(Frame::text_size("1-", 1), (11, 7));
+        assert_eq!(Frame::text_size("ab\nc", 2), (22, 32));
+        // Scale 2 doubles every font pixel; clipping at the border does not panic.
+        let mut g = Frame::new(4, 4, Rgb::WHITE);
+        g.text(-3, -3, "W?\u{e9}", 2, Rgb::BLACK);
+    }
+
+    #[test]
+    fn caption_band_is_added_below() {
+        let f = Frame::new(50, 20, Rgb::BLACK);
+        let g = f.with_caption(&["T=1".to_string(), "R=2".to_string()], 1);
+        assert_eq!((g.width, g.height), (50, 20 + 2 * LINE_HEIGHT + 4));
+        assert_eq!(g.pixel(10, 10), Some(Rgb::BLACK));
+        assert_eq!(g.pixel(49, 20 + 2 * LINE_HEIGHT + 3), Some(Rgb::WHITE));
+        assert_eq!(f.with_caption(&[], 1), f);
     }
 
     #[test]
