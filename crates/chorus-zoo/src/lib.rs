@@ -147,8 +147,8 @@ static ENTRIES: &[Entry] = &[
         has_scripted: false,
         presets: &[
             p("2a-c30", "2 agents, D = 40, c+ = 30 (easy)"),
-            p("2a-c40", "2 agents, D = 40, c+ = 40 (medium)"),
-            p("2a-c50", "2 agents, D = 40, c+ = 50 (hard)"),
+            p("2a-c40", "2 agents, D = 40, c+ = 40 (hard)"),
+            p("2a-c50", "2 agents, D = 40, c+ = 50 (very hard)"),
             p("4a-c0.9", "4 agents, D = 40, c+ = 0.9"),
         ],
     },
