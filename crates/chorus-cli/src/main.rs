@@ -36,6 +36,40 @@ enum Command {
     /// Environments: list, replay, render and benchmark them.
     #[command(subcommand)]
     Env(EnvCommand),
+    /// The newcomer's first run: renders a Predator-Prey episode (thesis §5.5.1) as a GIF with
+    /// the oracle's sentences, then benchmarks a batch of 1000 simple_spread copies.
+    Demo(DemoArgs),
+    /// Benchmarks of the learning stack.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchCommand {
+    /// Times the network-engine workloads of the networks issue, one line `NAME MEDIAN_MS` each:
+    /// `qmix` (a full QMIX update), `ppo` (a PPO minibatch update), `act4` and `act1000` (one
+    /// GRU acting step at batch 4 and 1000).
+    Nn(BenchNnArgs),
+}
+
+#[derive(Args, Debug)]
+struct BenchNnArgs {
+    /// Workloads to run (default: all four).
+    #[arg(value_parser = ["qmix", "ppo", "act4", "act1000"])]
+    workloads: Vec<String>,
+    /// Timed repetitions per workload after warm-up (at least 7).
+    #[arg(long, default_value_t = 15)]
+    reps: usize,
+}
+
+#[derive(Args, Debug)]
+struct DemoArgs {
+    /// Folder the GIF is written to.
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+    /// Seed of the episode.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 #[derive(Subcommand, Debug)]
@@ -146,8 +180,50 @@ struct BenchArgs {
     fixed_threads: bool,
 }
 
+/// `chorus demo`: one real episode drawn to a GIF, then one benchmark line.
+fn demo(a: &DemoArgs) -> Result<()> {
+    std::fs::create_dir_all(&a.out)
+        .map_err(|e| anyhow::anyhow!("creating {}: {e}", a.out.display()))?;
+    let gif = a.out.join("predator_prey.gif");
+    let select = EnvSelect {
+        env: "predator_prey".into(),
+        preset: Some("thesis-9x9".into()),
+        config: None,
+    };
+    let episode = EpisodeArgs {
+        seed: a.seed,
+        state: None,
+        actions: None,
+        steps: None,
+    };
+    image::render(&select, &episode, None, &gif, 150, true)?;
+    let spread = EnvSelect {
+        env: "simple_spread".into(),
+        preset: None,
+        config: None,
+    };
+    out!("simple_spread, 1000 copies on 2 threads, uniformly random actions:");
+    bench::bench(&spread, 1000, 2, Some(2_000), a.seed, true)
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Demo(a) => demo(&a),
+        Command::Bench(BenchCommand::Nn(a)) => {
+            let all = ["qmix", "ppo", "act4", "act1000"]
+                .map(String::from)
+                .to_vec();
+            let names = if a.workloads.is_empty() {
+                all
+            } else {
+                a.workloads
+            };
+            for name in names {
+                let ms = chorus_nn::workloads::run_median_ms(&name, a.reps)?;
+                out!("{name} {ms:.4}");
+            }
+            Ok(())
+        }
         Command::Env(cmd) => match cmd {
             EnvCommand::List(a) => episode::list(a.json),
             EnvCommand::Rollout(a) => {

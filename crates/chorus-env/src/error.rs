@@ -31,6 +31,9 @@ pub enum EnvError {
         expected: usize,
         got: usize,
     },
+    /// Moves supplied for scripted entities (Predator-Prey's preys) are malformed.
+    #[error("{env}: invalid scripted moves: {reason}")]
+    BadScriptedMoves { env: String, reason: String },
     /// An explicit state could not be used.
     #[error("{env}: invalid state: {reason}")]
     BadState { env: String, reason: String },

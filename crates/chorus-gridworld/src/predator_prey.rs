@@ -661,21 +661,21 @@ impl PredatorPrey {
     ) -> Result<(), EnvError> {
         self.spec.check_actions(actions)?;
         self.spec.check_buffers(obs, rewards)?;
-        let env = || format!("{NAME} (prey moves)");
         if scripted.len() != self.cfg.n_preys {
-            return Err(EnvError::WrongActionCount {
-                env: env(),
-                expected: self.cfg.n_preys,
-                got: scripted.len(),
+            return Err(EnvError::BadScriptedMoves {
+                env: NAME.to_string(),
+                reason: format!(
+                    "expected {} prey moves (one per prey), got {}",
+                    self.cfg.n_preys,
+                    scripted.len()
+                ),
             });
         }
         for (j, &m) in scripted.iter().enumerate() {
             if m > NOOP && self.alive[j] {
-                return Err(EnvError::ActionOutOfRange {
-                    env: env(),
-                    agent: j,
-                    action: m,
-                    n_actions: 5,
+                return Err(EnvError::BadScriptedMoves {
+                    env: NAME.to_string(),
+                    reason: format!("move {m} of prey {j} is out of range (moves are 0..=4)"),
                 });
             }
         }

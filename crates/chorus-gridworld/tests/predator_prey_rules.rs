@@ -364,15 +364,13 @@ fn scripted_prey_moves() {
     let (mut o, mut w) = (r.obs.clone(), r.rew.clone());
     assert!(matches!(
         r.env.step_scripted(&[NOOP; 4], &[NOOP], &mut o, &mut w),
-        Err(EnvError::WrongActionCount {
-            expected: 2,
-            got: 1,
-            ..
-        })
+        Err(EnvError::BadScriptedMoves { reason, .. })
+            if reason == "expected 2 prey moves (one per prey), got 1"
     ));
     assert!(matches!(
         r.env.step_scripted(&[NOOP; 4], &[NOOP, 5], &mut o, &mut w),
-        Err(EnvError::ActionOutOfRange { action: 5, .. })
+        Err(EnvError::BadScriptedMoves { reason, .. })
+            if reason == "move 5 of prey 1 is out of range (moves are 0..=4)"
     ));
     assert!(matches!(
         r.env

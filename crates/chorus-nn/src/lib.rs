@@ -6,11 +6,24 @@
 //! contiguous gradient buffer, so optimisers, gradient clipping, target-network copies and
 //! checkpoints are single passes over flat slices.
 
+// Numeric kernels index several equal-length slices in lock-step; index loops say that best.
+#![allow(clippy::needless_range_loop)]
+
+pub mod blas;
 pub mod error;
+pub mod gradcheck;
+pub mod infer;
 pub mod init;
 pub mod io;
+pub mod layers;
+pub mod math;
 pub mod optim;
 pub mod params;
+pub mod pool;
+pub mod tape;
+pub mod workloads;
 
 pub use error::NnError;
+pub use math::Act;
 pub use params::{ParamId, ParamInfo, Params};
+pub use tape::{Ids, Shape, Tape, Var};

@@ -1,0 +1,105 @@
+//! "No allocation after warm-up", measured with a counting global allocator (per thread).
+//!
+//! Chorus' own code allocates nothing once warm: small-batch acting (the dot-product GEMM
+//! path) makes no allocation at all. The one exception is inside `matrixmultiply`, which
+//! allocates (and frees) one packing buffer per GEMM call and offers no way to pass one in; so
+//! large-batch acting allocates exactly one buffer per GEMM, and a warm training iteration
+//! allocates a constant number of them (no arena growth), both checked here.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use chorus_nn::infer::{ActBuffers, GruAgent};
+use chorus_nn::optim::{Adam, AdamConfig, Optimizer};
+use chorus_nn::{Act, Params, Tape};
+use chorus_rng::Rng;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        System.alloc(l)
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        System.dealloc(p, l)
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        System.realloc(p, l, n)
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocs() -> usize {
+    ALLOCS.with(|c| c.get())
+}
+
+#[test]
+fn acting_and_warm_iterations_allocate_only_gemm_packing_buffers() {
+    let mut rng = Rng::new(1);
+    let mut p = Params::new();
+    let agent = GruAgent::new(&mut p, "agent", 45, 64, 5, Act::Relu, &mut rng);
+    for batch in [4usize, 1000] {
+        let obs: Vec<f32> = (0..batch * 45).map(|_| rng.normal_f32(0.0, 1.0)).collect();
+        let mut buf = ActBuffers::new(&agent, batch);
+        let mut h = vec![0.0; batch * 64];
+        let mut q = vec![0.0; batch * 5];
+        agent.step(&p, &obs, &mut h, &mut q, &mut buf); // warm-up (thread pool start-up)
+        let before = allocs();
+        for _ in 0..20 {
+            agent.step(&p, &obs, &mut h, &mut q, &mut buf);
+        }
+        let per_step = (allocs() - before) as f64 / 20.0;
+        if batch <= 16 {
+            assert_eq!(per_step, 0.0, "acting batch {batch} allocated");
+        } else {
+            // fc1, input and hidden projections, fc2: one packing buffer each
+            assert!(
+                per_step <= 4.0,
+                "acting batch {batch}: {per_step} allocations per step"
+            );
+        }
+    }
+    let (tt, bb) = (20, 32);
+    let obs: Vec<f32> = (0..tt * bb * 45)
+        .map(|_| rng.normal_f32(0.0, 1.0))
+        .collect();
+    let acts: Vec<u32> = (0..tt * bb).map(|_| rng.index(5) as u32).collect();
+    let mut adam = Adam::new(p.len(), AdamConfig::default()).unwrap();
+    let mut t = Tape::new();
+    let mut counts = Vec::new();
+    for _ in 0..3 {
+        let before = allocs();
+        t.reset();
+        let o = t.input(&obs, &[tt, bb, 45]);
+        let h0 = t.full(&[bb, 64], 0.0);
+        let q = agent.forward_seq(&mut t, &p, o, h0);
+        let q = t.reshape(q, &[tt * bb, 5]);
+        let ids = t.ids(&acts);
+        let loss = t.cross_entropy(q, ids, None);
+        p.zero_grad();
+        t.backward(loss, &mut p);
+        adam.step(&mut p.data, &p.grad);
+        counts.push(allocs() - before);
+    }
+    assert!(
+        counts[0] > counts[1],
+        "the first iteration sizes the arenas: {counts:?}"
+    );
+    assert_eq!(
+        counts[1], counts[2],
+        "warm iterations must not grow anything: {counts:?}"
+    );
+    // what remains is matrixmultiply's per-call packing buffers (< 2 per GEMM call here)
+    assert!(
+        counts[1] <= 2 * (2 + tt + 2 + tt + 4),
+        "warm iteration allocated {counts:?}"
+    );
+}
