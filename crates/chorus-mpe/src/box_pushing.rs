@@ -198,20 +198,7 @@ impl BoxPushing {
                 if j == i {
                     continue;
                 }
-                if dist(me.pos, o.pos) <= r {
-                    for v in [
-                        1.0,
-                        (o.pos[0] - me.pos[0]) / r,
-                        (o.pos[1] - me.pos[1]) / r,
-                        o.vel[0],
-                        o.vel[1],
-                    ] {
-                        k = common::put(row, k, v);
-                    }
-                } else {
-                    row[k..k + 5].copy_from_slice(&[0.0, 1.0, 1.0, 0.0, 0.0]);
-                    k += 5;
-                }
+                k = common::put_relative_body(row, k, me, o, r);
             }
             if dist(me.pos, lm.pos) <= r + LANDMARK_RADIUS {
                 row[k] = 1.0;

@@ -234,3 +234,30 @@ pub(crate) fn put(row: &mut [f32], k: usize, x: f64) -> usize {
     row[k] = x as f32;
     k + 1
 }
+
+/// Writes the authors' 5-value block for another body `o` seen from `me` with observation range
+/// `r` (placement and box pushing, seed-code §1.3/§1.4): `[1, Δx/r, Δy/r, v_x, v_y]` when
+/// `dist ≤ r`, else `[0, 1, 1, 0, 0]`. Returns the next write position.
+pub(crate) fn put_relative_body(
+    row: &mut [f32],
+    mut k: usize,
+    me: &crate::world::Entity,
+    o: &crate::world::Entity,
+    r: f64,
+) -> usize {
+    if crate::world::dist(me.pos, o.pos) <= r {
+        for v in [
+            1.0,
+            (o.pos[0] - me.pos[0]) / r,
+            (o.pos[1] - me.pos[1]) / r,
+            o.vel[0],
+            o.vel[1],
+        ] {
+            k = put(row, k, v);
+        }
+    } else {
+        row[k..k + 5].copy_from_slice(&[0.0, 1.0, 1.0, 0.0, 0.0]);
+        k += 5;
+    }
+    k
+}
