@@ -7,6 +7,12 @@
 //!
 //! Products with very few rows against a transposed right operand (`x · Wᵀ` at acting time,
 //! batch 1–16) skip GEMM packing and use dot products over contiguous weight rows.
+//!
+//! Larger acting batches use [`gemm_nt_packed`]: the weights are packed by [`pack_nt`] into a
+//! caller-owned buffer and register-blocked AVX-512 / AVX2+FMA / portable microkernels run on
+//! them, because `matrixmultiply` allocates its packing buffer on every call (and the `gemm`
+//! crate allocates per call too). At the acting shapes it is also faster than matrixmultiply
+//! (`benches/gemm.rs -- acting`). Training keeps [`sgemm`].
 
 use crate::pool::{self, SendPtr};
 
@@ -297,6 +303,270 @@ unsafe fn small_nt_avx2(
     }
 }
 
+/// Width of one packed weight panel (columns of `op(B)`): one AVX-512 register, two AVX2 ones.
+pub const PANEL: usize = 16;
+
+/// Length of the buffer [`pack_nt`] fills for weights `w: [n, k]`.
+pub fn packed_len(n: usize, k: usize) -> usize {
+    n.div_ceil(PANEL) * PANEL * k
+}
+
+/// Packs the row-major weights `w: [n, k]` (the `B` of `x · Wᵀ`) into panels of [`PANEL`]
+/// columns of `Wᵀ`, `k` rows each, zero-padded: the layout [`gemm_nt_packed`] streams.
+///
+/// This exists because `matrixmultiply` packs into a buffer it allocates per call: the acting
+/// path packs into a caller-owned buffer instead (once per call, weights may change between
+/// calls), so a step allocates nothing. Panics when `w` or `out` is too short.
+pub fn pack_nt(w: &[f32], n: usize, k: usize, out: &mut [f32]) {
+    assert!(w.len() >= n * k, "pack_nt: W has {} < {}x{}", w.len(), n, k);
+    let len = packed_len(n, k);
+    assert!(out.len() >= len, "pack_nt: buffer {} < {}", out.len(), len);
+    for (p, panel) in out[..len].chunks_exact_mut(PANEL * k).enumerate() {
+        let cols = (n - p * PANEL).min(PANEL);
+        if cols < PANEL {
+            panel.fill(0.0);
+        }
+        for c in 0..cols {
+            let wr = &w[(p * PANEL + c) * k..(p * PANEL + c + 1) * k];
+            for (kk, &v) in wr.iter().enumerate() {
+                panel[kk * PANEL + c] = v;
+            }
+        }
+    }
+}
+
+/// Which microkernel [`gemm_nt_packed`] runs (chosen at run time; tests force each one).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kern {
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    Portable,
+}
+
+fn best_kern() -> Kern {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return Kern::Avx512;
+        }
+        if crate::math::has_avx2() {
+            return Kern::Avx2;
+        }
+    }
+    Kern::Portable
+}
+
+/// `C[m, n] = A[m, k] · Wᵀ` with `W: [n, k]` already packed by [`pack_nt`] into `packed`
+/// (row-major `A` and `C`, old contents of `C` ignored). Runs on the calling thread and
+/// allocates nothing; register-blocked microkernels (AVX-512, AVX2+FMA or portable, detected
+/// at run time) read `A` in place and stream the packed panels, which stay in L2.
+///
+/// Panics when a slice is shorter than its shape.
+pub fn gemm_nt_packed(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32], c: &mut [f32]) {
+    gemm_nt_packed_with(best_kern(), m, n, k, a, packed, c);
+}
+
+fn gemm_nt_packed_with(
+    kern: Kern,
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    packed: &[f32],
+    c: &mut [f32],
+) {
+    assert!(
+        a.len() >= m * k,
+        "gemm_nt_packed: A has {} < {}x{}",
+        a.len(),
+        m,
+        k
+    );
+    assert!(
+        packed.len() >= packed_len(n, k),
+        "gemm_nt_packed: packed B has {} < {}",
+        packed.len(),
+        packed_len(n, k)
+    );
+    assert!(
+        c.len() >= m * n,
+        "gemm_nt_packed: C has {} < {}x{}",
+        c.len(),
+        m,
+        n
+    );
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        c[..m * n].fill(0.0);
+        return;
+    }
+    match kern {
+        // SAFETY: the CPU has the features (checked by `best_kern` or the test that forces
+        // the kernel), and the asserts above bound every index the drivers touch.
+        #[cfg(target_arch = "x86_64")]
+        Kern::Avx512 => unsafe { drive_avx512(m, n, k, a, packed, c) },
+        #[cfg(target_arch = "x86_64")]
+        Kern::Avx2 => unsafe { drive_avx2(m, n, k, a, packed, c) },
+        Kern::Portable => drive_portable(m, n, k, a, packed, c),
+    }
+}
+
+/// Row pointers of one block of `MR` rows of `A` starting at `i`; rows past `m` repeat the
+/// last row (their results are computed and dropped), so the kernels need no row edge case.
+#[inline(always)]
+fn row_ptrs<const MR: usize>(a: &[f32], m: usize, k: usize, i: usize) -> [*const f32; MR] {
+    std::array::from_fn(|r| a[(i + r).min(m - 1) * k..].as_ptr())
+}
+
+/// # Safety
+/// AVX-512F must be available; slices as asserted in [`gemm_nt_packed_with`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn drive_avx512(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32], c: &mut [f32]) {
+    const MR: usize = 12;
+    let np = n.div_ceil(PANEL);
+    let mut i = 0;
+    while i < m {
+        let rows = (m - i).min(MR);
+        let ap = row_ptrs::<MR>(a, m, k, i);
+        let mut p = 0;
+        while p + 2 <= np {
+            tile_avx512::<MR, 2>(k, &ap, packed.as_ptr().add(p * PANEL * k), c, n, i, rows, p);
+            p += 2;
+        }
+        if p < np {
+            tile_avx512::<MR, 1>(k, &ap, packed.as_ptr().add(p * PANEL * k), c, n, i, rows, p);
+        }
+        i += MR;
+    }
+}
+
+/// One `MR × (NP·16)` tile of `C` (rows `i..i+rows`, panels `p..p+NP`).
+///
+/// # Safety
+/// As [`drive_avx512`]; `b` points at panel `p` of a buffer holding panels `p..p+NP`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile_avx512<const MR: usize, const NP: usize>(
+    k: usize,
+    ap: &[*const f32; MR],
+    b: *const f32,
+    c: &mut [f32],
+    n: usize,
+    i: usize,
+    rows: usize,
+    p: usize,
+) {
+    use std::arch::x86_64::*;
+    let mut acc = [[_mm512_setzero_ps(); NP]; MR];
+    for kk in 0..k {
+        let mut bv = [_mm512_setzero_ps(); NP];
+        for (q, v) in bv.iter_mut().enumerate() {
+            *v = _mm512_loadu_ps(b.add(q * PANEL * k + kk * PANEL));
+        }
+        for r in 0..MR {
+            let av = _mm512_set1_ps(*ap[r].add(kk));
+            for q in 0..NP {
+                acc[r][q] = _mm512_fmadd_ps(av, bv[q], acc[r][q]);
+            }
+        }
+    }
+    let cp = c.as_mut_ptr();
+    for (r, acc_r) in acc.iter().enumerate().take(rows) {
+        for (q, v) in acc_r.iter().enumerate() {
+            let j = (p + q) * PANEL;
+            let dst = cp.add((i + r) * n + j);
+            let cols = n - j;
+            if cols >= PANEL {
+                _mm512_storeu_ps(dst, *v);
+            } else {
+                _mm512_mask_storeu_ps(dst, ((1u32 << cols) - 1) as __mmask16, *v);
+            }
+        }
+    }
+}
+
+/// # Safety
+/// AVX2 and FMA must be available; slices as asserted in [`gemm_nt_packed_with`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn drive_avx2(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32], c: &mut [f32]) {
+    use std::arch::x86_64::*;
+    const MR: usize = 6;
+    let np = n.div_ceil(PANEL);
+    let cp = c.as_mut_ptr();
+    let mut i = 0;
+    while i < m {
+        let rows = (m - i).min(MR);
+        let ap = row_ptrs::<MR>(a, m, k, i);
+        for p in 0..np {
+            let b = packed.as_ptr().add(p * PANEL * k);
+            let mut acc = [[_mm256_setzero_ps(); 2]; MR];
+            for kk in 0..k {
+                let b0 = _mm256_loadu_ps(b.add(kk * PANEL));
+                let b1 = _mm256_loadu_ps(b.add(kk * PANEL + 8));
+                for r in 0..MR {
+                    let av = _mm256_set1_ps(*ap[r].add(kk));
+                    acc[r][0] = _mm256_fmadd_ps(av, b0, acc[r][0]);
+                    acc[r][1] = _mm256_fmadd_ps(av, b1, acc[r][1]);
+                }
+            }
+            let j = p * PANEL;
+            let cols = (n - j).min(PANEL);
+            for (r, acc_r) in acc.iter().enumerate().take(rows) {
+                let dst = cp.add((i + r) * n + j);
+                if cols == PANEL {
+                    _mm256_storeu_ps(dst, acc_r[0]);
+                    _mm256_storeu_ps(dst.add(8), acc_r[1]);
+                } else {
+                    let mut t = [0f32; PANEL];
+                    _mm256_storeu_ps(t.as_mut_ptr(), acc_r[0]);
+                    _mm256_storeu_ps(t.as_mut_ptr().add(8), acc_r[1]);
+                    std::ptr::copy_nonoverlapping(t.as_ptr(), dst, cols);
+                }
+            }
+        }
+        i += MR;
+    }
+}
+
+/// The portable kernel (4 × 16 tiles in plain arrays, vectorised by the compiler).
+fn drive_portable(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32], c: &mut [f32]) {
+    const MR: usize = 4;
+    let np = n.div_ceil(PANEL);
+    let mut i = 0;
+    while i < m {
+        let rows = (m - i).min(MR);
+        let ar: [&[f32]; MR] = std::array::from_fn(|r| {
+            let row = (i + r).min(m - 1);
+            &a[row * k..(row + 1) * k]
+        });
+        for p in 0..np {
+            let b = &packed[p * PANEL * k..(p + 1) * PANEL * k];
+            let mut acc = [[0f32; PANEL]; MR];
+            for (kk, bk) in b.chunks_exact(PANEL).enumerate() {
+                for r in 0..MR {
+                    let av = ar[r][kk];
+                    for (x, &w) in acc[r].iter_mut().zip(bk) {
+                        *x += av * w;
+                    }
+                }
+            }
+            let j = p * PANEL;
+            let cols = (n - j).min(PANEL);
+            for (r, acc_r) in acc.iter().enumerate().take(rows) {
+                c[(i + r) * n + j..(i + r) * n + j + cols].copy_from_slice(&acc_r[..cols]);
+            }
+        }
+        i += MR;
+    }
+}
+
 crate::multiversion! {
     /// `out[j] += Σ_i g[i, j]` over the `rows` rows of a row-major `[rows, out.len()]` matrix
     /// (bias gradients).
@@ -349,6 +619,73 @@ mod tests {
             }
         }
         c
+    }
+
+    #[test]
+    fn packed_nt_matches_naive_for_every_kernel_and_acting_shape() {
+        let mut kerns = vec![Kern::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if crate::math::has_avx2() {
+                kerns.push(Kern::Avx2);
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                kerns.push(Kern::Avx512);
+            }
+        }
+        // acting shapes (fc1 45→64, GRU 64→192, fc2 64→5, both halves of a 1000 batch) and
+        // edges: rows not a multiple of any MR, columns not a multiple of 16, odd panel counts
+        let ms = [1usize, 5, 6, 7, 12, 13, 17, 500, 1000];
+        let nks = [
+            (64usize, 45usize),
+            (192, 64),
+            (5, 64),
+            (16, 1),
+            (17, 3),
+            (48, 9),
+            (33, 64),
+        ];
+        for &kern in &kerns {
+            for &m in &ms {
+                for &(n, k) in &nks {
+                    let a: Vec<f32> = (0..m * k)
+                        .map(|i| ((i * 7) % 13) as f32 * 0.3 - 1.7)
+                        .collect();
+                    let w: Vec<f32> = (0..n * k)
+                        .map(|i| ((i * 5) % 11) as f32 * 0.2 - 0.9)
+                        .collect();
+                    let mut packed = vec![f32::NAN; packed_len(n, k) + 3];
+                    pack_nt(&w, n, k, &mut packed);
+                    let mut c = vec![f32::NAN; m * n + 2];
+                    gemm_nt_packed_with(kern, m, n, k, &a, &packed, &mut c);
+                    for i in 0..m {
+                        for j in 0..n {
+                            let (mut s, mut mag) = (0f64, 0f64);
+                            for p in 0..k {
+                                let t = a[i * k + p] as f64 * w[j * k + p] as f64;
+                                s += t;
+                                mag += t.abs();
+                            }
+                            let got = c[i * n + j] as f64;
+                            assert!(
+                                (got - s).abs() <= 1e-5 * mag.max(1e-30),
+                                "{kern:?} {m}x{n}x{k} [{i},{j}]: {got} vs {s}"
+                            );
+                        }
+                    }
+                    assert!(
+                        c[m * n..].iter().all(|v| v.is_nan()),
+                        "{kern:?} wrote past C"
+                    );
+                    // the sgemm path the training code uses agrees too
+                    let mut c2 = vec![0f32; m * n];
+                    sgemm(false, true, m, n, k, 1.0, &a, &w, 0.0, &mut c2);
+                    for (x, y) in c[..m * n].iter().zip(&c2) {
+                        assert!((x - y).abs() <= 1e-5 * (1.0 + y.abs()), "{kern:?} vs sgemm");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -2,12 +2,18 @@
 //!
 //! Acting happens at every environment step, so [`GruAgent::step`] works on caller-owned
 //! buffers ([`ActBuffers`], sized once for the largest batch) and reads the weights straight from
-//! [`Params`]. It computes exactly what the tape records for the same layers (same kernels, same
-//! fast activations), which `tests/infer.rs` checks.
+//! [`Params`]. It computes what the tape records for the same layers (same fast activations;
+//! GEMMs equal to rounding), which `tests/infer.rs` checks.
+//!
+//! Batches of up to [`SMALL_BATCH`] rows use the dot-product GEMM path of [`sgemm`], which packs
+//! nothing. Larger batches pack the four weight matrices into [`ActBuffers`] (per call and core,
+//! since the weights may change between calls; about 28k values for the workload agent) and
+//! run [`gemm_nt_packed`], because `matrixmultiply` would allocate a packing buffer per product:
+//! so a step allocates nothing at any batch size (`tests/no_alloc.rs`).
 
 use chorus_rng::Rng;
 
-use crate::blas::{add_bias_rows, sgemm};
+use crate::blas::{add_bias_rows, gemm_nt_packed, pack_nt, packed_len, sgemm};
 use crate::layers::{Gru, Linear, WeightInit};
 use crate::math::{self, act_inplace, Act};
 use crate::params::Params;
@@ -33,6 +39,29 @@ pub fn linear_into(p: &Params, l: &Linear, x: &[f32], out: &mut [f32], act: Act)
         add_bias_rows(out, p.get(b));
     }
     act_inplace(out, act);
+}
+
+/// Largest batch that acts through the dot-product path (no packing); above it the weights are
+/// packed into [`ActBuffers`] first.
+pub const SMALL_BATCH: usize = 16;
+
+/// Where each layer's packed weights start in one copy of [`ActBuffers::packed`] (fc1, W_ih,
+/// W_hh, fc2), and the length of one copy.
+fn packed_offsets(agent: &GruAgent) -> ([usize; 4], usize) {
+    let (h3, hd) = (3 * agent.gru.hidden, agent.gru.hidden);
+    let lens = [
+        packed_len(agent.fc1.out, agent.fc1.inp),
+        packed_len(h3, agent.gru.inp),
+        packed_len(h3, hd),
+        packed_len(agent.fc2.out, agent.fc2.inp),
+    ];
+    let mut offs = [0; 4];
+    let mut total = 0;
+    for (o, l) in offs.iter_mut().zip(lens) {
+        *o = total;
+        total += l;
+    }
+    (offs, total)
 }
 
 /// One GRU step in place: `h: [rows, H]` becomes `h'` given the input `x: [rows, I]`; `gi`
@@ -194,6 +223,14 @@ impl GruAgent {
         let x1 = &mut buf.x1[..rows * o];
         let gi = &mut buf.gi[..rows * h3];
         let gh = &mut buf.gh[..rows * h3];
+        // One packed copy of the weights per core: packing on the core that reads them is
+        // cheaper than one copy packed before the fork and pulled across to the other core.
+        let (pk1, pk2) = if rows > SMALL_BATCH {
+            let (a, b) = buf.packed.split_at_mut(packed_offsets(self).1);
+            (Some(a), Some(b))
+        } else {
+            (None, None)
+        };
         // Large batches: each core takes half of the rows (rows are independent).
         if rows >= 128 && crate::pool::can_fork() {
             let m = rows / 2;
@@ -204,11 +241,11 @@ impl GruAgent {
             let (gi1, gi2) = gi.split_at_mut(m * h3);
             let (gh1, gh2) = gh.split_at_mut(m * h3);
             crate::pool::join(
-                || self.step_rows(p, o1, h1, q1, x11, gi1, gh1),
-                || self.step_rows(p, o2, h2, q2, x12, gi2, gh2),
+                || self.step_rows(p, pk1, o1, h1, q1, x11, gi1, gh1),
+                || self.step_rows(p, pk2, o2, h2, q2, x12, gi2, gh2),
             );
         } else {
-            self.step_rows(p, obs, h, q, x1, gi, gh);
+            self.step_rows(p, pk1, obs, h, q, x1, gi, gh);
         }
     }
 
@@ -216,6 +253,7 @@ impl GruAgent {
     fn step_rows(
         &self,
         p: &Params,
+        packed: Option<&mut [f32]>,
         obs: &[f32],
         h: &mut [f32],
         q: &mut [f32],
@@ -223,9 +261,37 @@ impl GruAgent {
         gi: &mut [f32],
         gh: &mut [f32],
     ) {
-        linear_into(p, &self.fc1, obs, x1, self.act1);
-        gru_step_into(p, &self.gru, x1, h, gi, gh);
-        linear_into(p, &self.fc2, h, q, Act::None);
+        let Some(pk) = packed else {
+            linear_into(p, &self.fc1, obs, x1, self.act1);
+            gru_step_into(p, &self.gru, x1, h, gi, gh);
+            linear_into(p, &self.fc2, h, q, Act::None);
+            return;
+        };
+        let (hd, h3) = (self.gru.hidden, 3 * self.gru.hidden);
+        let rows = h.len() / hd;
+        let (fc1, fc2, gru) = (&self.fc1, &self.fc2, &self.gru);
+        let offs = packed_offsets(self).0;
+        // each layer's weights are packed right before their product, so they are still in L1/L2
+        let (pk_fc1, rest) = pk.split_at_mut(offs[1]);
+        let (pk_ih, rest) = rest.split_at_mut(offs[2] - offs[1]);
+        let (pk_hh, pk_fc2) = rest.split_at_mut(offs[3] - offs[2]);
+        pack_nt(p.get(fc1.weight), fc1.out, fc1.inp, pk_fc1);
+        gemm_nt_packed(rows, fc1.out, fc1.inp, obs, pk_fc1, x1);
+        if let Some(b) = fc1.bias {
+            add_bias_rows(x1, p.get(b));
+        }
+        act_inplace(x1, self.act1);
+        pack_nt(p.get(gru.weight_ih), h3, gru.inp, pk_ih);
+        gemm_nt_packed(rows, h3, gru.inp, x1, pk_ih, gi);
+        pack_nt(p.get(gru.weight_hh), h3, hd, pk_hh);
+        gemm_nt_packed(rows, h3, hd, h, pk_hh, gh);
+        let bias = [p.get(gru.bias_ih), p.get(gru.bias_hh)];
+        gru_update(hd, gi, gh, bias, h);
+        pack_nt(p.get(fc2.weight), fc2.out, fc2.inp, pk_fc2);
+        gemm_nt_packed(rows, fc2.out, fc2.inp, h, pk_fc2, q);
+        if let Some(b) = fc2.bias {
+            add_bias_rows(q, p.get(b));
+        }
     }
 
     /// The whole-sequence forward on a tape: `obs: [T, B, obs]`, `h0: [B, H]` -> `[T, B, A]`.
@@ -243,6 +309,9 @@ pub struct ActBuffers {
     x1: Vec<f32>,
     gi: Vec<f32>,
     gh: Vec<f32>,
+    /// The agent's weights packed for [`gemm_nt_packed`], one copy per core (large batches
+    /// only).
+    packed: Vec<f32>,
 }
 
 impl ActBuffers {
@@ -254,6 +323,11 @@ impl ActBuffers {
             x1: vec![0.0; max_rows * agent.fc1.out],
             gi: vec![0.0; max_rows * h3],
             gh: vec![0.0; max_rows * h3],
+            packed: if max_rows > SMALL_BATCH {
+                vec![0.0; 2 * packed_offsets(agent).1]
+            } else {
+                Vec::new()
+            },
         }
     }
 }

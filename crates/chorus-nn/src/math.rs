@@ -3,10 +3,10 @@
 //! libm's scalar `tanh`/`exp` are not vectorisable and made recurrent training several times
 //! slower (issue 3), so the activations here are polynomial/rational approximations written
 //! with selects instead of branches: LLVM turns the slice loops into 8-wide AVX2 code. Each is
-//! accurate to 1e-6 relative against libm over the range the tests sweep (see the tests below
-//! and `tests/math_accuracy.rs`).
+//! accurate to 1e-6 relative against libm over the range the tests below sweep (a dense
+//! sweep of about 2 million points per function).
 //!
-//! [`multiversion!`] compiles a loop twice, once for baseline x86-64 (SSE2) and once with
+//! `multiversion!` (below) compiles a loop twice, once for baseline x86-64 (SSE2) and once with
 //! AVX2+FMA enabled, and picks at run time, so the crate needs no `-C target-cpu` flag.
 
 /// Defines a function whose body is compiled for baseline x86-64 and for AVX2+FMA, choosing

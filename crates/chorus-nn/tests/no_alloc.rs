@@ -1,13 +1,15 @@
-//! "No allocation after warm-up", measured with a counting global allocator (per thread).
+//! "No allocation after warm-up", measured with a counting global allocator.
 //!
-//! Chorus' own code allocates nothing once warm: small-batch acting (the dot-product GEMM
-//! path) makes no allocation at all. The one exception is inside `matrixmultiply`, which
-//! allocates (and frees) one packing buffer per GEMM call and offers no way to pass one in; so
-//! large-batch acting allocates exactly one buffer per GEMM, and a warm training iteration
-//! allocates a constant number of them (no arena growth), both checked here.
+//! Acting allocates nothing at all, at batch 4 (the dot-product GEMM path) and at batch 1000
+//! (weights packed into the caller's `ActBuffers`, `blas::gemm_nt_packed`), on one thread and
+//! split over both; that count is process-wide, so the pool's worker thread is included.
+//! Training still goes through `matrixmultiply`, which allocates (and frees) one packing buffer
+//! per GEMM call and offers no way to pass one in: a warm training iteration allocates a
+//! constant number of them on the calling thread (no arena growth), which is checked here.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use chorus_nn::infer::{ActBuffers, GruAgent};
 use chorus_nn::optim::{Adam, AdamConfig, Optimizer};
@@ -19,10 +21,13 @@ struct Counting;
 thread_local! {
     static ALLOCS: Cell<usize> = const { Cell::new(0) };
 }
+/// Allocations on every thread (this file holds a single test, so nothing else runs).
+static ALL_ALLOCS: AtomicUsize = AtomicUsize::new(0);
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
         let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        ALL_ALLOCS.fetch_add(1, Ordering::Relaxed);
         System.alloc(l)
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
@@ -30,6 +35,7 @@ unsafe impl GlobalAlloc for Counting {
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
         let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        ALL_ALLOCS.fetch_add(1, Ordering::Relaxed);
         System.realloc(p, l, n)
     }
 }
@@ -41,8 +47,12 @@ fn allocs() -> usize {
     ALLOCS.with(|c| c.get())
 }
 
+fn all_allocs() -> usize {
+    ALL_ALLOCS.load(Ordering::Relaxed)
+}
+
 #[test]
-fn acting_and_warm_iterations_allocate_only_gemm_packing_buffers() {
+fn acting_allocates_nothing_and_warm_iterations_only_gemm_packing_buffers() {
     let mut rng = Rng::new(1);
     let mut p = Params::new();
     let agent = GruAgent::new(&mut p, "agent", 45, 64, 5, Act::Relu, &mut rng);
@@ -51,21 +61,34 @@ fn acting_and_warm_iterations_allocate_only_gemm_packing_buffers() {
         let mut buf = ActBuffers::new(&agent, batch);
         let mut h = vec![0.0; batch * 64];
         let mut q = vec![0.0; batch * 5];
-        agent.step(&p, &obs, &mut h, &mut q, &mut buf); // warm-up (thread pool start-up)
-        let before = allocs();
+        agent.step(&p, &obs, &mut h, &mut q, &mut buf); // warm-up
+                                                        // thread pool start-up: the worker allocates once while it starts and first blocks
+                                                        // waiting for work (asynchronously, so give it time to get there)
+        for _ in 0..3 {
+            chorus_nn::pool::join(|| (), || ());
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        // two threads where the pool allows (batch 1000 is split in halves)
+        let before = all_allocs();
         for _ in 0..20 {
             agent.step(&p, &obs, &mut h, &mut q, &mut buf);
         }
-        let per_step = (allocs() - before) as f64 / 20.0;
-        if batch <= 16 {
-            assert_eq!(per_step, 0.0, "acting batch {batch} allocated");
-        } else {
-            // fc1, input and hidden projections, fc2: one packing buffer each
-            assert!(
-                per_step <= 4.0,
-                "acting batch {batch}: {per_step} allocations per step"
-            );
-        }
+        assert_eq!(all_allocs() - before, 0, "acting batch {batch} allocated");
+        // one thread: inside a fork, nested work runs sequentially on the calling thread, so
+        // this thread's count is the whole step's (the idle worker's pool bookkeeping is not)
+        let single = chorus_nn::pool::join(
+            || {
+                let before = allocs();
+                for _ in 0..20 {
+                    assert!(!chorus_nn::pool::can_fork());
+                    agent.step(&p, &obs, &mut h, &mut q, &mut buf);
+                }
+                allocs() - before
+            },
+            || (),
+        )
+        .0;
+        assert_eq!(single, 0, "single-thread acting batch {batch} allocated");
     }
     let (tt, bb) = (20, 32);
     let obs: Vec<f32> = (0..tt * bb * 45)
