@@ -12,7 +12,18 @@
 //! caller-owned buffer and register-blocked AVX-512 / AVX2+FMA / portable microkernels run on
 //! them, because `matrixmultiply` allocates its packing buffer on every call (and the `gemm`
 //! crate allocates per call too). At the acting shapes it is also faster than matrixmultiply
-//! (`benches/gemm.rs -- acting`). Training keeps [`sgemm`].
+//! (`benches/gemm.rs -- acting`). The GRU unroll packs `W_hh` once per sequence for its
+//! per-step products.
+//!
+//! With AVX-512, training products go to the crate's kernels too: `A · op(B)` packs `op(B)`
+//! into a reused thread-local buffer ([`pack_nt`] / [`pack_nn`]) for the packed kernel, and the
+//! weight gradients `Aᵀ · B` run on a kernel that reads both operands in place, so a warm
+//! training iteration allocates nothing. On the QMIX update this took the single-thread time
+//! from about 63 to 59 ms and two-thread medians by about 3% (interleaved rounds on a noisy
+//! 2-core VM; single-thread, the skinny shapes reach 100–145 GFLOP/s against
+//! matrixmultiply's 45–120 for `A · op(B)`, and about the same for `Aᵀ · B`, where the gain
+//! is mostly the two-core split and no page faults from fresh packing buffers). Other CPUs
+//! keep `matrixmultiply` for those products.
 
 use crate::pool::{self, SendPtr};
 
@@ -55,6 +66,16 @@ pub fn sgemm(
         small_nt(m, n, k, a, b, beta, c);
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    if ta && !tb && alpha == 1.0 && (beta == 0.0 || beta == 1.0) && has_avx512() {
+        tn_sgemm(m, n, k, a, b, beta == 1.0, c);
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if !ta && alpha == 1.0 && (beta == 0.0 || beta == 1.0) && k <= PACKED_MAX_K && has_avx512() {
+        packed_sgemm(tb, m, n, k, a, b, beta == 1.0, c);
+        return;
+    }
     let (rsa, csa) = if ta { (1, m as isize) } else { (k as isize, 1) };
     let (rsb, csb) = if tb { (1, k as isize) } else { (n as isize, 1) };
     let g = Gemm {
@@ -80,6 +101,222 @@ pub fn sgemm(
 thread_local! {
     /// The second half of a k-split product (grown once, then reused).
     static KSPLIT: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+    /// The packed right operand of [`packed_sgemm`] (grown once, then reused).
+    static PACKBUF: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Longest reduction [`sgemm`] sends to the packed kernels: a panel of `k × 16` values then
+/// stays in L1/L2; longer ones (weight gradients) keep matrixmultiply's k-split.
+const PACKED_MAX_K: usize = 512;
+
+/// `C = A · op(B) (+ C)` through [`pack_nn`]/[`pack_nt`] into a thread-local buffer and the
+/// packed microkernels: no allocation once warm (matrixmultiply allocates per call), AVX-512
+/// where available, and both cores by row halves for large products.
+#[allow(clippy::too_many_arguments)]
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+fn packed_sgemm(
+    tb: bool,
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[f32],
+    acc: bool,
+    c: &mut [f32],
+) {
+    PACKBUF.with(|buf| {
+        let mut buf = buf.borrow_mut();
+        let len = packed_len(n, k);
+        if buf.len() < len {
+            buf.resize(len, 0.0);
+        }
+        let pk = &mut buf[..len];
+        if tb {
+            pack_nt(b, n, k, pk);
+        } else {
+            pack_nn(b, k, n, pk);
+        }
+        let pk = &*pk;
+        let kern = best_kern();
+        if m >= 64 && m * n * k >= PAR_MIN_MACS && pool::can_fork() {
+            let m0 = (m / 2).div_ceil(12) * 12;
+            let (a0, a1) = a.split_at(m0 * k);
+            let (c0, c1) = c[..m * n].split_at_mut(m0 * n);
+            pool::join(
+                || packed_run(kern, m0, n, k, a0, pk, acc, c0),
+                || packed_run(kern, m - m0, n, k, a1, pk, acc, c1),
+            );
+        } else {
+            packed_run(kern, m, n, k, a, pk, acc, c);
+        }
+    });
+}
+
+#[cfg(target_arch = "x86_64")]
+fn has_avx512() -> bool {
+    static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *HAS.get_or_init(|| std::arch::is_x86_feature_detected!("avx512f"))
+}
+
+/// `C = Aᵀ · B (+ C)` with `A: [k, m]`, `B: [k, n]` (weight gradients: `k` = batch rows) on
+/// AVX-512, split over both cores by rows (or columns) of `C` when large. Both operands are
+/// read row by row in place, so nothing is packed or allocated.
+#[cfg(target_arch = "x86_64")]
+fn tn_sgemm(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], acc: bool, c: &mut [f32]) {
+    let cp = SendPtr(c.as_mut_ptr());
+    let (ap, bp) = (
+        SendPtr(a.as_ptr() as *mut f32),
+        SendPtr(b.as_ptr() as *mut f32),
+    );
+    // SAFETY: AVX-512F is present, the slices were checked against the shapes by `sgemm`, and
+    // the two halves of a split write disjoint blocks of C.
+    let run = move |i0: usize, i1: usize, j0: usize, j1: usize| unsafe {
+        tn_avx512(m, n, k, ap, bp, acc, cp, i0, i1, j0, j1)
+    };
+    if m * n * k >= PAR_MIN_MACS && pool::can_fork() {
+        if m >= 24 {
+            let m0 = (m / 2).div_ceil(4) * 4;
+            pool::join(|| run(0, m0, 0, n), || run(m0, m, 0, n));
+            return;
+        }
+        if n >= 32 {
+            let n0 = (n / 2).div_ceil(16) * 16;
+            pool::join(|| run(0, m, 0, n0), || run(0, m, n0, n));
+            return;
+        }
+    }
+    run(0, m, 0, n);
+}
+
+/// Rows of `A` (the reduction) one pass of [`tn_avx512`] covers before moving to the next
+/// tile: a block of both operands then stays in L2.
+#[cfg(target_arch = "x86_64")]
+const TN_KC: usize = 256;
+
+/// The block `C[i0..i1, j0..j1]` of [`tn_sgemm`].
+///
+/// # Safety
+/// AVX-512F must be available; `a`, `b`, `c` must hold `k·m`, `k·n`, `m·n` values and no
+/// other thread may write `C[i0..i1, j0..j1]`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tn_avx512(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: SendPtr,
+    b: SendPtr,
+    acc: bool,
+    c: SendPtr,
+    i0: usize,
+    i1: usize,
+    j0: usize,
+    j1: usize,
+) {
+    let mut k0 = 0;
+    while k0 < k {
+        let kc = (k - k0).min(TN_KC);
+        let add = acc || k0 > 0;
+        let (ab, bb) = (a.0.add(k0 * m), b.0.add(k0 * n));
+        let mut i = i0;
+        while i < i1 {
+            let mr = if i1 - i >= 12 { 12 } else { 4 };
+            let mut j = j0;
+            while j < j1 {
+                let two = j1 - j > PANEL;
+                match (mr, two) {
+                    (12, true) => tn_tile::<12, 2>(m, n, kc, ab, bb, c.0, i, i1, j, j1, add),
+                    (12, false) => tn_tile::<12, 1>(m, n, kc, ab, bb, c.0, i, i1, j, j1, add),
+                    (_, true) => tn_tile::<4, 2>(m, n, kc, ab, bb, c.0, i, i1, j, j1, add),
+                    (_, false) => tn_tile::<4, 1>(m, n, kc, ab, bb, c.0, i, i1, j, j1, add),
+                }
+                j += if two { 2 * PANEL } else { PANEL };
+            }
+            i += mr;
+        }
+        k0 += kc;
+    }
+}
+
+/// One `MR × NP·16` tile of [`tn_avx512`] over `kc` reduction rows; rows past `i1` repeat the
+/// last row and columns past `j1` are masked.
+///
+/// # Safety
+/// As [`tn_avx512`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tn_tile<const MR: usize, const NP: usize>(
+    m: usize,
+    n: usize,
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    c: *mut f32,
+    i: usize,
+    i1: usize,
+    j: usize,
+    j1: usize,
+    add: bool,
+) {
+    use std::arch::x86_64::*;
+    let rows: [usize; MR] = std::array::from_fn(|r| (i + r).min(i1 - 1));
+    let masks: [__mmask16; NP] = std::array::from_fn(|q| {
+        let cols = (j1 - j).saturating_sub(q * PANEL).min(PANEL);
+        ((1u32 << cols) - 1) as __mmask16
+    });
+    let mut accs = [[_mm512_setzero_ps(); NP]; MR];
+    for kk in 0..kc {
+        let brow = b.add(kk * n + j);
+        let mut bv = [_mm512_setzero_ps(); NP];
+        for q in 0..NP {
+            bv[q] = _mm512_maskz_loadu_ps(masks[q], brow.add(q * PANEL));
+        }
+        let arow = a.add(kk * m);
+        for r in 0..MR {
+            let av = _mm512_set1_ps(*arow.add(rows[r]));
+            for q in 0..NP {
+                accs[r][q] = _mm512_fmadd_ps(av, bv[q], accs[r][q]);
+            }
+        }
+    }
+    for (r, acc_r) in accs.iter().enumerate() {
+        if i + r >= i1 {
+            break;
+        }
+        for q in 0..NP {
+            let dst = c.add((i + r) * n + j + q * PANEL);
+            let v = if add {
+                _mm512_add_ps(acc_r[q], _mm512_maskz_loadu_ps(masks[q], dst))
+            } else {
+                acc_r[q]
+            };
+            _mm512_mask_storeu_ps(dst, masks[q], v);
+        }
+    }
+}
+
+/// Packs the row-major `b: [k, n]` (the `B` of `A · B`) into the layout [`pack_nt`] gives
+/// `Bᵀ`, so that [`gemm_nt_packed`] computes `A · B`. Panics when a slice is too short.
+pub fn pack_nn(b: &[f32], k: usize, n: usize, out: &mut [f32]) {
+    assert!(b.len() >= k * n, "pack_nn: B has {} < {}x{}", b.len(), k, n);
+    let len = packed_len(n, k);
+    assert!(out.len() >= len, "pack_nn: buffer {} < {}", out.len(), len);
+    for (p, panel) in out[..len].chunks_exact_mut(PANEL * k).enumerate() {
+        let j = p * PANEL;
+        let cols = (n - j).min(PANEL);
+        for (kk, dst) in panel.chunks_exact_mut(PANEL).enumerate() {
+            dst[..cols].copy_from_slice(&b[kk * n + j..kk * n + j + cols]);
+            dst[cols..].fill(0.0);
+        }
+    }
+}
+
+/// [`gemm_nt_packed`] that adds to `C` instead of overwriting it (`C += A · Wᵀ`), for
+/// accumulating gradients and recurrent products.
+pub fn gemm_nt_packed_acc(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32], c: &mut [f32]) {
+    packed_run(best_kern(), m, n, k, a, packed, true, c);
 }
 
 /// Work (multiply-adds) above which a product is split over both cores: about 20 µs on one
@@ -365,9 +602,10 @@ fn best_kern() -> Kern {
 ///
 /// Panics when a slice is shorter than its shape.
 pub fn gemm_nt_packed(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32], c: &mut [f32]) {
-    gemm_nt_packed_with(best_kern(), m, n, k, a, packed, c);
+    packed_run(best_kern(), m, n, k, a, packed, false, c);
 }
 
+#[cfg(test)]
 fn gemm_nt_packed_with(
     kern: Kern,
     m: usize,
@@ -375,6 +613,21 @@ fn gemm_nt_packed_with(
     k: usize,
     a: &[f32],
     packed: &[f32],
+    c: &mut [f32],
+) {
+    packed_run(kern, m, n, k, a, packed, false, c);
+}
+
+/// The packed product with an explicit kernel; `acc` adds to `C` instead of overwriting it.
+#[allow(clippy::too_many_arguments)]
+fn packed_run(
+    kern: Kern,
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    packed: &[f32],
+    acc: bool,
     c: &mut [f32],
 ) {
     assert!(
@@ -401,17 +654,19 @@ fn gemm_nt_packed_with(
         return;
     }
     if k == 0 {
-        c[..m * n].fill(0.0);
+        if !acc {
+            c[..m * n].fill(0.0);
+        }
         return;
     }
     match kern {
         // SAFETY: the CPU has the features (checked by `best_kern` or the test that forces
         // the kernel), and the asserts above bound every index the drivers touch.
         #[cfg(target_arch = "x86_64")]
-        Kern::Avx512 => unsafe { drive_avx512(m, n, k, a, packed, c) },
+        Kern::Avx512 => unsafe { drive_avx512(m, n, k, a, packed, acc, c) },
         #[cfg(target_arch = "x86_64")]
-        Kern::Avx2 => unsafe { drive_avx2(m, n, k, a, packed, c) },
-        Kern::Portable => drive_portable(m, n, k, a, packed, c),
+        Kern::Avx2 => unsafe { drive_avx2(m, n, k, a, packed, acc, c) },
+        Kern::Portable => drive_portable(m, n, k, a, packed, acc, c),
     }
 }
 
@@ -426,22 +681,62 @@ fn row_ptrs<const MR: usize>(a: &[f32], m: usize, k: usize, i: usize) -> [*const
 /// AVX-512F must be available; slices as asserted in [`gemm_nt_packed_with`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn drive_avx512(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32], c: &mut [f32]) {
-    const MR: usize = 12;
-    let np = n.div_ceil(PANEL);
+unsafe fn drive_avx512(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    packed: &[f32],
+    acc: bool,
+    c: &mut [f32],
+) {
     let mut i = 0;
     while i < m {
-        let rows = (m - i).min(MR);
-        let ap = row_ptrs::<MR>(a, m, k, i);
-        let mut p = 0;
-        while p + 2 <= np {
-            tile_avx512::<MR, 2>(k, &ap, packed.as_ptr().add(p * PANEL * k), c, n, i, rows, p);
-            p += 2;
+        // 12-row blocks, and a narrower last block when few rows remain (the 32-row halves
+        // of a GRU step would otherwise compute 36)
+        let left = m - i;
+        if left > 8 {
+            block_avx512::<12>(m, n, k, a, packed, acc, c, i);
+            i += 12;
+        } else if left > 4 {
+            block_avx512::<8>(m, n, k, a, packed, acc, c, i);
+            i += 8;
+        } else {
+            block_avx512::<4>(m, n, k, a, packed, acc, c, i);
+            i += 4;
         }
-        if p < np {
-            tile_avx512::<MR, 1>(k, &ap, packed.as_ptr().add(p * PANEL * k), c, n, i, rows, p);
-        }
-        i += MR;
+    }
+}
+
+/// Rows `i..i+MR` (clipped to `m`) of [`drive_avx512`] across every panel.
+///
+/// # Safety
+/// As [`drive_avx512`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn block_avx512<const MR: usize>(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    packed: &[f32],
+    acc: bool,
+    c: &mut [f32],
+    i: usize,
+) {
+    let np = n.div_ceil(PANEL);
+    let rows = (m - i).min(MR);
+    let ap = row_ptrs::<MR>(a, m, k, i);
+    let mut p = 0;
+    while p + 2 <= np {
+        let b = packed.as_ptr().add(p * PANEL * k);
+        tile_avx512::<MR, 2>(k, &ap, b, c, n, i, rows, p, acc);
+        p += 2;
+    }
+    if p < np {
+        let b = packed.as_ptr().add(p * PANEL * k);
+        tile_avx512::<MR, 1>(k, &ap, b, c, n, i, rows, p, acc);
     }
 }
 
@@ -461,6 +756,7 @@ unsafe fn tile_avx512<const MR: usize, const NP: usize>(
     i: usize,
     rows: usize,
     p: usize,
+    add: bool,
 ) {
     use std::arch::x86_64::*;
     let mut acc = [[_mm512_setzero_ps(); NP]; MR];
@@ -483,9 +779,20 @@ unsafe fn tile_avx512<const MR: usize, const NP: usize>(
             let dst = cp.add((i + r) * n + j);
             let cols = n - j;
             if cols >= PANEL {
-                _mm512_storeu_ps(dst, *v);
+                let v = if add {
+                    _mm512_add_ps(*v, _mm512_loadu_ps(dst))
+                } else {
+                    *v
+                };
+                _mm512_storeu_ps(dst, v);
             } else {
-                _mm512_mask_storeu_ps(dst, ((1u32 << cols) - 1) as __mmask16, *v);
+                let mask = ((1u32 << cols) - 1) as __mmask16;
+                let v = if add {
+                    _mm512_add_ps(*v, _mm512_maskz_loadu_ps(mask, dst))
+                } else {
+                    *v
+                };
+                _mm512_mask_storeu_ps(dst, mask, v);
             }
         }
     }
@@ -495,7 +802,15 @@ unsafe fn tile_avx512<const MR: usize, const NP: usize>(
 /// AVX2 and FMA must be available; slices as asserted in [`gemm_nt_packed_with`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn drive_avx2(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32], c: &mut [f32]) {
+unsafe fn drive_avx2(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    packed: &[f32],
+    add: bool,
+    c: &mut [f32],
+) {
     use std::arch::x86_64::*;
     const MR: usize = 6;
     let np = n.div_ceil(PANEL);
@@ -521,13 +836,21 @@ unsafe fn drive_avx2(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32], c:
             for (r, acc_r) in acc.iter().enumerate().take(rows) {
                 let dst = cp.add((i + r) * n + j);
                 if cols == PANEL {
-                    _mm256_storeu_ps(dst, acc_r[0]);
-                    _mm256_storeu_ps(dst.add(8), acc_r[1]);
+                    let (mut v0, mut v1) = (acc_r[0], acc_r[1]);
+                    if add {
+                        v0 = _mm256_add_ps(v0, _mm256_loadu_ps(dst));
+                        v1 = _mm256_add_ps(v1, _mm256_loadu_ps(dst.add(8)));
+                    }
+                    _mm256_storeu_ps(dst, v0);
+                    _mm256_storeu_ps(dst.add(8), v1);
                 } else {
                     let mut t = [0f32; PANEL];
                     _mm256_storeu_ps(t.as_mut_ptr(), acc_r[0]);
                     _mm256_storeu_ps(t.as_mut_ptr().add(8), acc_r[1]);
-                    std::ptr::copy_nonoverlapping(t.as_ptr(), dst, cols);
+                    for (q, &v) in t.iter().enumerate().take(cols) {
+                        let d = dst.add(q);
+                        *d = if add { *d + v } else { v };
+                    }
                 }
             }
         }
@@ -536,7 +859,15 @@ unsafe fn drive_avx2(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32], c:
 }
 
 /// The portable kernel (4 × 16 tiles in plain arrays, vectorised by the compiler).
-fn drive_portable(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32], c: &mut [f32]) {
+fn drive_portable(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    packed: &[f32],
+    add: bool,
+    c: &mut [f32],
+) {
     const MR: usize = 4;
     let np = n.div_ceil(PANEL);
     let mut i = 0;
@@ -560,7 +891,12 @@ fn drive_portable(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32], c: &m
             let j = p * PANEL;
             let cols = (n - j).min(PANEL);
             for (r, acc_r) in acc.iter().enumerate().take(rows) {
-                c[(i + r) * n + j..(i + r) * n + j + cols].copy_from_slice(&acc_r[..cols]);
+                let dst = &mut c[(i + r) * n + j..(i + r) * n + j + cols];
+                if add {
+                    dst.iter_mut().zip(acc_r).for_each(|(d, v)| *d += v);
+                } else {
+                    dst.copy_from_slice(&acc_r[..cols]);
+                }
             }
         }
         i += MR;
@@ -677,6 +1013,16 @@ mod tests {
                         c[m * n..].iter().all(|v| v.is_nan()),
                         "{kern:?} wrote past C"
                     );
+                    // the accumulating form adds the same product to what C holds
+                    let mut c3: Vec<f32> = (0..m * n).map(|i| (i % 3) as f32 - 1.0).collect();
+                    packed_run(kern, m, n, k, &a, &packed, true, &mut c3);
+                    for (i, (x, y)) in c3.iter().zip(&c[..m * n]).enumerate() {
+                        let want = y + ((i % 3) as f32 - 1.0);
+                        assert!(
+                            (x - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                            "{kern:?} acc"
+                        );
+                    }
                     // the sgemm path the training code uses agrees too
                     let mut c2 = vec![0f32; m * n];
                     sgemm(false, true, m, n, k, 1.0, &a, &w, 0.0, &mut c2);

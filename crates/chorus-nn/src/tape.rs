@@ -31,7 +31,10 @@
 //! [`Tape::reshape`], [`Tape::rows`] (first-axis slices) and [`Tape::detach`] are zero-copy
 //! views sharing their source's buffers.
 
-use crate::blas::{add_bias_rows, add_colsum, axpy1, sgemm};
+use crate::blas::{
+    add_bias_rows, add_colsum, axpy1, gemm_nt_packed, gemm_nt_packed_acc, pack_nn, pack_nt,
+    packed_len, sgemm,
+};
 use crate::math::{self, act_inplace, Act};
 use crate::params::{ParamId, Params};
 use crate::pool::SendPtr;
@@ -294,6 +297,9 @@ pub struct Tape {
     vars: Vec<Var>,
     scratch: Vec<f32>,
     scratch2: Vec<f32>,
+    /// `W_hh` packed for [`gemm_nt_packed`] once per GRU unroll (forward or backward), so the
+    /// per-step recurrent products skip packing and allocate nothing.
+    packed: Vec<f32>,
     frozen: bool,
 }
 
@@ -1362,6 +1368,11 @@ impl Tape {
         if self.scratch.len() < b * 4 * h {
             self.scratch.resize(b * 4 * h, 0.0);
         }
+        let plen = packed_len(3 * h, h);
+        if self.packed.len() < plen {
+            self.packed.resize(plen, 0.0);
+        }
+        pack_nt(&self.vals[rwhh.clone()], 3 * h, h, &mut self.packed[..plen]);
         let (lo, out) = self.vals.split_at_mut(oy);
         let out = &mut out[..t * b * h];
         let (lo, rest) = lo.split_at_mut(gates);
@@ -1388,7 +1399,7 @@ impl Tape {
             out: SendPtr(out.as_mut_ptr()),
             h0: SendPtr(lo[rh0].as_ptr() as *mut f32),
             mask: rm.map(|rm| SendPtr(lo[rm].as_ptr() as *mut f32)),
-            whh: SendPtr(lo[rwhh].as_ptr() as *mut f32),
+            whh: SendPtr(self.packed.as_ptr() as *mut f32),
             bhh: SendPtr(lo[rbhh].as_ptr() as *mut f32),
             bih: SendPtr(lo[rbih].as_ptr() as *mut f32),
             scratch: SendPtr(self.scratch.as_mut_ptr()),
@@ -2010,6 +2021,16 @@ impl Tape {
         let (hprev, rest) = rest.split_at_mut(t * b * h);
         let (dh, tmp) = rest.split_at_mut(b * h);
         let vals = &self.vals;
+        let plen = packed_len(h, h3);
+        if self.packed.len() < plen {
+            self.packed.resize(plen, 0.0);
+        }
+        pack_nn(
+            &vals[nwhh.off..nwhh.off + nwhh.len],
+            h3,
+            h,
+            &mut self.packed[..plen],
+        );
         let out = &vals[ny.off..ny.off + ny.len];
         let mask = g.reset.map(|m| {
             let n = self.nodes[m.0 as usize];
@@ -2036,7 +2057,7 @@ impl Tape {
             ghn: SendPtr(vals[g.ghn..].as_ptr() as *mut f32),
             hprev: SendPtr(hprev.as_mut_ptr()),
             mask: mask.map(|m| SendPtr(m.as_ptr() as *mut f32)),
-            whh: SendPtr(vals[nwhh.off..].as_ptr() as *mut f32),
+            whh: SendPtr(self.packed.as_ptr() as *mut f32),
             dgi: SendPtr(dgi.as_mut_ptr()),
             dgh: SendPtr(dgh.as_mut_ptr()),
             dh: SendPtr(dh.as_mut_ptr()),
@@ -2366,6 +2387,7 @@ struct GruFwdBufs {
     out: SendPtr,
     h0: SendPtr,
     mask: Option<SendPtr>,
+    /// `W_hh` packed by [`pack_nt`].
     whh: SendPtr,
     bhh: SendPtr,
     bih: SendPtr,
@@ -2383,7 +2405,7 @@ unsafe fn gru_fwd_rows(v: GruFwdBufs, t: usize, b: usize, h: usize, r0: usize, r
     let (nb, h3) = (r1 - r0, 3 * h);
     let gh = from_raw_parts_mut(v.scratch.0.add(r0 * 4 * h), nb * h3);
     let hp_buf = v.scratch.0.add(r0 * 4 * h + nb * h3);
-    let whh = from_raw_parts(v.whh.0, h3 * h);
+    let whh = from_raw_parts(v.whh.0, packed_len(h3, h));
     let bhh = from_raw_parts(v.bhh.0, h3);
     let bih = from_raw_parts(v.bih.0, h3);
     for s in 0..t {
@@ -2405,7 +2427,7 @@ unsafe fn gru_fwd_rows(v: GruFwdBufs, t: usize, b: usize, h: usize, r0: usize, r
             }
             buf
         };
-        sgemm(false, true, nb, h3, h, 1.0, hp, whh, 0.0, gh);
+        gemm_nt_packed(nb, h3, h, hp, whh, gh);
         gru_gates_fwd(
             h,
             [bih, bhh],
@@ -2426,6 +2448,7 @@ struct GruBwdBufs {
     ghn: SendPtr,
     hprev: SendPtr,
     mask: Option<SendPtr>,
+    /// `W_hh` packed by [`pack_nn`].
     whh: SendPtr,
     dgi: SendPtr,
     dgh: SendPtr,
@@ -2442,7 +2465,7 @@ unsafe fn gru_bwd_rows(v: GruBwdBufs, t: usize, b: usize, h: usize, r0: usize, r
     let (nb, h3) = (r1 - r0, 3 * h);
     let dh = from_raw_parts_mut(v.dh.0.add(r0 * h), nb * h);
     let tmp = from_raw_parts_mut(v.tmp.0.add(r0 * h), nb * h);
-    let whh = from_raw_parts(v.whh.0, h3 * h);
+    let whh = from_raw_parts(v.whh.0, packed_len(h, h3));
     for s in (0..t).rev() {
         let go = from_raw_parts(v.gout.0.add((s * b + r0) * h), nb * h);
         dh.iter_mut().zip(go).for_each(|(d, g)| *d += g);
@@ -2458,7 +2481,7 @@ unsafe fn gru_bwd_rows(v: GruBwdBufs, t: usize, b: usize, h: usize, r0: usize, r
             tmp,
         );
         // dh_prev = direct (z ⊙ dh, left in tmp) + dgh · W_hh
-        sgemm(false, false, nb, h, h3, 1.0, dgh, whh, 1.0, tmp);
+        gemm_nt_packed_acc(nb, h, h3, dgh, whh, tmp);
         if let Some(m) = v.mask {
             let m = from_raw_parts(m.0.add(s * b + r0), nb);
             for (row, &mv) in tmp.chunks_exact_mut(h).zip(m) {

@@ -3,9 +3,12 @@
 //! Acting allocates nothing at all, at batch 4 (the dot-product GEMM path) and at batch 1000
 //! (weights packed into the caller's `ActBuffers`, `blas::gemm_nt_packed`), on one thread and
 //! split over both; that count is process-wide, so the pool's worker thread is included.
-//! Training still goes through `matrixmultiply`, which allocates (and frees) one packing buffer
-//! per GEMM call and offers no way to pass one in: a warm training iteration allocates a
-//! constant number of them on the calling thread (no arena growth), which is checked here.
+//! Training products run on the crate's packed kernels (`blas::sgemm` packs into a reused
+//! thread-local buffer; `Aᵀ·B` weight gradients need no packing), so with AVX-512 a warm
+//! training iteration allocates nothing on the calling thread. Without AVX-512 the weight
+//! gradients still go through `matrixmultiply`, which allocates (and frees) one packing buffer
+//! per call and offers no way to pass one in: there a warm iteration allocates a constant
+//! number of them (no arena growth), which is checked too.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -52,7 +55,7 @@ fn all_allocs() -> usize {
 }
 
 #[test]
-fn acting_allocates_nothing_and_warm_iterations_only_gemm_packing_buffers() {
+fn acting_and_warm_training_iterations_allocate_nothing() {
     let mut rng = Rng::new(1);
     let mut p = Params::new();
     let agent = GruAgent::new(&mut p, "agent", 45, 64, 5, Act::Relu, &mut rng);
@@ -120,7 +123,17 @@ fn acting_allocates_nothing_and_warm_iterations_only_gemm_packing_buffers() {
         counts[1], counts[2],
         "warm iterations must not grow anything: {counts:?}"
     );
-    // what remains is matrixmultiply's per-call packing buffers (< 2 per GEMM call here)
+    // With AVX-512 every training product runs on the crate's own kernels (packing into
+    // reused buffers), so a warm iteration allocates nothing at all.
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        assert_eq!(
+            counts[1], 0,
+            "warm training iteration allocated: {counts:?}"
+        );
+    }
+    // elsewhere what remains is matrixmultiply's per-call packing buffers for the weight
+    // gradients (< 2 per GEMM call here)
     assert!(
         counts[1] <= 2 * (2 + tt + 2 + tt + 4),
         "warm iteration allocated {counts:?}"
