@@ -18,6 +18,7 @@ macro_rules! out {
 mod bench;
 mod episode;
 mod image;
+mod learn_cmd;
 
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
@@ -42,6 +43,15 @@ enum Command {
     /// Benchmarks of the learning stack.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Trains one run from a TOML config into a run folder (or resumes one).
+    Train(learn_cmd::TrainArgs),
+    /// Greedy evaluation of a run folder's last checkpoint.
+    Eval(learn_cmd::EvalArgs),
+    /// Draws a greedy episode of a run folder's last checkpoint as a GIF.
+    Render(learn_cmd::RenderRunArgs),
+    /// Runs a named experiment (configs/NAME.toml): every algorithm, setting and seed, then
+    /// summary.json, summary.md and plots.
+    Experiment(learn_cmd::ExperimentArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -209,6 +219,10 @@ fn demo(a: &DemoArgs) -> Result<()> {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Demo(a) => demo(&a),
+        Command::Train(a) => learn_cmd::train(&a),
+        Command::Eval(a) => learn_cmd::eval(&a),
+        Command::Render(a) => learn_cmd::render(&a),
+        Command::Experiment(a) => learn_cmd::experiment(&a),
         Command::Bench(BenchCommand::Nn(a)) => {
             let all = ["qmix", "ppo", "act4", "act1000"]
                 .map(String::from)

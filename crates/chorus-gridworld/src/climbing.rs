@@ -77,8 +77,12 @@ impl Default for ClimbingGridConfig {
     }
 }
 
-/// Preset names: the thesis' three 2-agent difficulty levels (named by `c+`) and the 4-agent game.
-pub const CLIMBING_PRESETS: &[&str] = &["2a-c30", "2a-c40", "2a-c50", "4a-c0.9"];
+/// Preset names: the thesis' three 2-agent difficulty levels (named by `c+`), harder levels
+/// for the Fig. 4.5 sweep (in the code's form `c+` = 50 … 90 share 9 positive cells, 100 … 199
+/// have 5 and 200 has 1), and the 4-agent game.
+pub const CLIMBING_PRESETS: &[&str] = &[
+    "2a-c30", "2a-c40", "2a-c50", "2a-c70", "2a-c90", "2a-c100", "2a-c150", "2a-c200", "4a-c0.9",
+];
 
 impl ClimbingGridConfig {
     /// The named preset (see [`CLIMBING_PRESETS`]); all use `D = 40`, `c− = 0.08`.
@@ -88,6 +92,11 @@ impl ClimbingGridConfig {
             "2a-c30" => (2, 30.0),
             "2a-c40" => (2, 40.0),
             "2a-c50" => (2, 50.0),
+            "2a-c70" => (2, 70.0),
+            "2a-c90" => (2, 90.0),
+            "2a-c100" => (2, 100.0),
+            "2a-c150" => (2, 150.0),
+            "2a-c200" => (2, 200.0),
             "4a-c0.9" => (4, 0.9),
             _ => {
                 return Err(EnvError::Unknown {

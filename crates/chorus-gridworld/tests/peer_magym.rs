@@ -197,7 +197,7 @@ fn replay(name: &str, fx: &Value) -> (Vec<String>, usize) {
 #[test]
 fn magym_fixtures_replay_exactly() {
     let fxs = fixtures();
-    assert!(fxs.len() >= 6, "expected the committed ma-gym fixtures");
+    assert!(fxs.len() >= 8, "expected the 8 committed ma-gym fixtures");
     let mut all = Vec::new();
     let mut total = 0;
     for (name, fx) in &fxs {
@@ -213,21 +213,22 @@ fn magym_fixtures_replay_exactly() {
     assert!(total >= 100, "only {total} replayed steps");
 }
 
-/// The fixtures must exercise what the issue asks for, so that passing means something:
-/// captures, steps with exactly one adjacent predator (−0.5), both grid presets, blocked moves
-/// and a truncation.
+/// The fixtures must exercise what the issue and the README claim, so that passing means
+/// something and a regenerated set that lost those events fails: 8 episodes over both grid
+/// presets, 10 captures, more than 50 missed-capture steps (a prey with exactly one adjacent
+/// predator, −0.5), a 100-step truncation and blocked moves, all counted from the fixture data.
 #[test]
 fn magym_fixtures_cover_the_rules() {
     let fxs = fixtures();
-    let (mut captures, mut penalties, mut truncations, mut steps) = (0, 0, 0, 0);
+    let (mut captures, mut penalties, mut penalty_steps) = (0, 0, 0);
+    let (mut truncations, mut terminations, mut steps, mut blocked) = (0, 0, 0, 0);
     let mut presets = std::collections::BTreeSet::new();
-    let mut blocked = 0;
-    for (_, fx) in &fxs {
+    for (name, fx) in &fxs {
         presets.insert(fx["preset"].as_str().unwrap().to_string());
         let n_preys = fx["initial_state"]["preys"].as_array().unwrap().len();
         let mut alive_before = vec![true; n_preys];
         let mut agents_before = fx["initial_state"]["agents"].clone();
-        for st in fx["steps"].as_array().unwrap() {
+        for (t, st) in fx["steps"].as_array().unwrap().iter().enumerate() {
             steps += 1;
             let alive: Vec<bool> = st["prey_alive"]
                 .as_array()
@@ -243,13 +244,26 @@ fn magym_fixtures_cover_the_rules() {
             captures += caught;
             // Team reward = −0.01 + 5·caught − 0.5·(#preys with one adjacent predator).
             let r = st["rewards"][0].as_f64().unwrap();
-            let halves = ((-0.01 + 5.0 * caught as f64 - r) / 0.5).round() as i64;
-            assert!(halves >= 0, "reward {r} not explained by {caught} captures");
+            let halves_f = (-0.01 + 5.0 * caught as f64 - r) / 0.5;
+            let halves = halves_f.round() as i64;
+            assert!(
+                halves >= 0 && (halves_f - halves as f64).abs() < 1e-6,
+                "{name} step {}: reward {r} not explained by {caught} captures",
+                t + 1
+            );
             penalties += halves;
+            if halves > 0 {
+                penalty_steps += 1;
+            }
             if st["truncated"].as_bool().unwrap() {
                 truncations += 1;
+                assert_eq!(t + 1, 100, "{name}: truncated before step 100");
+            }
+            if st["terminated"].as_bool().unwrap() {
+                terminations += 1;
             }
             for (i, a) in st["actions"].as_array().unwrap().iter().enumerate() {
+                // action 4 is NOOP; any other move that leaves the agent in place was blocked
                 if a.as_u64().unwrap() != 4 && st["state"]["agents"][i] == agents_before[i] {
                     blocked += 1;
                 }
@@ -258,10 +272,28 @@ fn magym_fixtures_cover_the_rules() {
             agents_before = st["state"]["agents"].clone();
         }
     }
+    eprintln!(
+        "ma-gym fixtures: {} episodes, {steps} steps, {captures} captures, {penalty_steps} \
+         missed-capture steps ({penalties} events), {truncations} truncations, \
+         {terminations} terminations, {blocked} blocked moves",
+        fxs.len()
+    );
+    assert!(
+        fxs.len() >= 8,
+        "README: 8 ma-gym episodes, found {}",
+        fxs.len()
+    );
     assert!(presets.contains("magym-5x5") && presets.contains("magym-7x7"));
-    assert!(captures >= 2, "captures {captures}");
-    assert!(penalties >= 5, "-0.5 events {penalties}");
-    assert!(truncations >= 1, "no 100-step truncation");
-    assert!(blocked >= 5, "blocked moves {blocked}");
+    assert!(captures >= 10, "README: 10 captures, found {captures}");
+    assert!(
+        penalty_steps > 50,
+        "README: more than 50 missed-capture steps, found {penalty_steps}"
+    );
+    assert!(
+        truncations >= 1,
+        "README: a 100-step truncation, found none"
+    );
+    assert!(terminations >= 1, "no episode ends with every prey caught");
+    assert!(blocked >= 5, "README: blocked moves, found {blocked}");
     assert!(steps >= 100, "steps {steps}");
 }

@@ -154,7 +154,8 @@ impl WorldParams {
     }
 }
 
-/// numpy's `logaddexp(0, z)`, with its exact branch structure so values agree bit for bit:
+/// numpy's `logaddexp(0, z)`, with its exact branch structure (`tests/physics.rs` checks the
+/// branches, and `softplus(−2)` within 1e-15):
 /// `ln 2` at `z == 0`, `log1p(exp(z))` for `z < 0`, `z + log1p(exp(−z))` for `z > 0`.
 #[inline]
 pub fn softplus(z: f64) -> f64 {

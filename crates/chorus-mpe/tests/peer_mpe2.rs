@@ -252,7 +252,7 @@ fn replay(name: &str, fx: &Value, max: &mut MaxErr) -> Vec<String> {
 #[test]
 fn mpe2_fixtures_replay_within_1e5() {
     let fxs = fixtures();
-    assert!(fxs.len() >= 6, "expected the committed mpe2 fixtures");
+    assert!(fxs.len() >= 10, "expected the 10 committed mpe2 fixtures");
     let mut all = Vec::new();
     let mut max = MaxErr::default();
     for (name, fx) in &fxs {
@@ -289,44 +289,141 @@ fn mpe2_spaces_match() {
     }
 }
 
-/// The simple_spread fixtures must contain real contacts, or agreement would prove little:
-/// steps where agents overlap (distance < 0.3), with differing per-agent collision counts, and
-/// the exact-boundary start (distance 0.3 is not a collision).
+/// The fixture set must hold what the README lists, so that a regenerated set that lost an
+/// episode kind fails: 10 episodes, simple_spread (with N = 4 and local_ratio 0.3 among them),
+/// simple_reference and speaker–listener, every one truncated at step 25 and only there.
+#[test]
+fn mpe2_fixtures_cover_the_listed_episodes() {
+    let fxs = fixtures();
+    assert!(
+        fxs.len() >= 10,
+        "README: 10 mpe2 episodes, found {}",
+        fxs.len()
+    );
+    let mut kinds = std::collections::BTreeMap::<String, usize>::new();
+    let mut n4_ratio03 = 0;
+    for (name, fx) in &fxs {
+        let env = fx["env"].as_str().unwrap();
+        *kinds.entry(env.to_string()).or_default() += 1;
+        if env == "simple_spread"
+            && fx["config"]["n_agents"] == 4
+            && fx["config"]["local_ratio"].as_f64() == Some(0.3)
+        {
+            n4_ratio03 += 1;
+        }
+        let steps = fx["steps"].as_array().unwrap();
+        for (t, st) in steps.iter().enumerate() {
+            let last = t + 1 == steps.len();
+            assert_eq!(st["truncated"], last, "{name} step {}: truncation", t + 1);
+            assert_eq!(
+                st["terminated"],
+                false,
+                "{name} step {}: termination",
+                t + 1
+            );
+        }
+    }
+    for env in [
+        "simple_spread",
+        "simple_reference",
+        "simple_speaker_listener",
+    ] {
+        assert!(
+            kinds.get(env).copied().unwrap_or(0) >= 1,
+            "no {env} fixture: {kinds:?}"
+        );
+    }
+    assert!(
+        n4_ratio03 >= 1,
+        "no simple_spread fixture with N = 4, local_ratio 0.3"
+    );
+}
+
+/// Collision distance of two simple_spread agents (radius 0.15 each).
+const CONTACT: f64 = 0.3;
+
+/// The simple_spread fixtures must contain real contacts, or agreement would prove little. The
+/// contacts are counted from the fixture data (agent positions after each step, strict
+/// `dist < 0.3` as mpe2's `is_collision`), and every step's rewards are checked against those
+/// counts (`r_i − r_j = local_ratio · (c_j − c_i)`), so the counts are mpe2's own. Required:
+/// steps where agents overlap, with differing per-agent collision counts, and the head-on
+/// episode: a pair exactly at the collision distance (which mpe2 does not count as a contact)
+/// that later collides.
 #[test]
 fn mpe2_spread_fixtures_have_contacts() {
-    let (mut overlapping_steps, mut uneven_steps) = (0, 0);
-    for (_, fx) in fixtures() {
+    let (mut overlapping_steps, mut uneven_steps, mut contact_pairs) = (0, 0, 0);
+    let (mut boundary_steps, mut headon_episodes) = (0, 0);
+    for (name, fx) in fixtures() {
         if fx["env"] != "simple_spread" {
             continue;
         }
-        for st in fx["steps"].as_array().unwrap() {
-            let pos: Vec<Vec<f64>> = st["state"]["agents"]
+        let ratio = fx["config"]["local_ratio"].as_f64().unwrap();
+        let positions = |state: &Value| -> Vec<Vec<f64>> {
+            state["agents"]
                 .as_array()
                 .unwrap()
                 .iter()
                 .map(|a| nums(&a["pos"]))
-                .collect();
-            let counts: Vec<usize> = (0..pos.len())
-                .map(|i| {
-                    (0..pos.len())
-                        .filter(|&j| {
-                            j != i
-                                && ((pos[i][0] - pos[j][0]).powi(2)
-                                    + (pos[i][1] - pos[j][1]).powi(2))
-                                .sqrt()
-                                    < 0.3
-                        })
-                        .count()
-                })
-                .collect();
+                .collect()
+        };
+        let dist = |p: &[Vec<f64>], i: usize, j: usize| {
+            ((p[i][0] - p[j][0]).powi(2) + (p[i][1] - p[j][1]).powi(2)).sqrt()
+        };
+        // pairs seen exactly at the collision distance, waiting for a later contact
+        let mut at_boundary = std::collections::BTreeSet::new();
+        let mut headon = false;
+        let mut states = vec![(0, &fx["initial_state"], None)];
+        for (t, st) in fx["steps"].as_array().unwrap().iter().enumerate() {
+            states.push((t + 1, &st["state"], Some(nums(&st["rewards"]))));
+        }
+        for (s, state, rewards) in states {
+            let pos = positions(state);
+            let n = pos.len();
+            let mut counts = vec![0usize; n];
+            let mut boundary = false;
+            for i in 0..n {
+                for j in i + 1..n {
+                    let d = dist(&pos, i, j);
+                    if d < CONTACT {
+                        counts[i] += 1;
+                        counts[j] += 1;
+                        contact_pairs += usize::from(rewards.is_some());
+                        if at_boundary.contains(&(i, j)) {
+                            headon = true;
+                        }
+                    } else if (d - CONTACT).abs() <= 1e-12 {
+                        boundary = true;
+                        at_boundary.insert((i, j));
+                    }
+                }
+            }
+            let Some(r) = rewards else { continue };
+            for i in 1..n {
+                let want = ratio * (counts[0] as f64 - counts[i] as f64);
+                assert!(
+                    (r[i] - r[0] - want).abs() < 1e-9,
+                    "{name} step {s}: rewards {r:?} disagree with contact counts {counts:?}"
+                );
+            }
             if counts.iter().any(|&c| c > 0) {
                 overlapping_steps += 1;
             }
             if counts.iter().any(|&c| c != counts[0]) {
                 uneven_steps += 1;
             }
+            if boundary {
+                boundary_steps += 1;
+            }
+        }
+        if headon {
+            headon_episodes += 1;
         }
     }
+    eprintln!(
+        "mpe2 spread fixtures: {overlapping_steps} steps with contacts ({contact_pairs} pair \
+         contacts), {uneven_steps} uneven, {boundary_steps} steps at exactly the collision \
+         distance, {headon_episodes} head-on episodes"
+    );
     assert!(
         overlapping_steps >= 8,
         "overlapping steps {overlapping_steps}"
@@ -334,5 +431,13 @@ fn mpe2_spread_fixtures_have_contacts() {
     assert!(
         uneven_steps >= 3,
         "steps with uneven collision counts {uneven_steps}"
+    );
+    assert!(
+        boundary_steps >= 1,
+        "no step with a pair exactly at the collision distance 0.3"
+    );
+    assert!(
+        headon_episodes >= 1,
+        "no episode where a pair at exactly 0.3 later collides"
     );
 }

@@ -56,7 +56,10 @@ pub fn sgemm(
         scale_c(&mut c[..m * n], beta);
         return;
     }
-    if !ta && tb && m <= 16 && alpha == 1.0 {
+    // Few rows (acting batches) or few output columns (a Q head with 3 actions, the mixer's
+    // `b2` with 1): dot products over contiguous weight rows, instead of 16-wide panels
+    // that would be mostly padding.
+    if !ta && tb && (m <= 16 || n <= SMALL_N) && alpha == 1.0 {
         #[cfg(target_arch = "x86_64")]
         if crate::math::has_avx2() {
             // SAFETY: AVX2 and FMA are available; the slice lengths were asserted above.
@@ -104,6 +107,9 @@ thread_local! {
     /// The packed right operand of [`packed_sgemm`] (grown once, then reused).
     static PACKBUF: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
 }
+
+/// Output widths up to this go to the dot-product kernel in [`sgemm`] whatever the rows.
+const SMALL_N: usize = 4;
 
 /// Longest reduction [`sgemm`] sends to the packed kernels: a panel of `k × 16` values then
 /// stays in L1/L2; longer ones (weight gradients) keep matrixmultiply's k-split.
@@ -319,9 +325,11 @@ pub fn gemm_nt_packed_acc(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32
     packed_run(best_kern(), m, n, k, a, packed, true, c);
 }
 
-/// Work (multiply-adds) above which a product is split over both cores: about 20 µs on one
-/// core, against a fork cost of a few microseconds.
-const PAR_MIN_MACS: usize = 1 << 20;
+/// Work (multiply-adds) above which a product is split over both cores: about a millisecond
+/// on one core. Lower thresholds (2^20 before) forked every product of a thesis-sized QMIX
+/// update; on a busy 2-core machine each fork then waited for the worker to be scheduled
+/// (`sched_yield` in the profile) and two threads ran slower than one.
+const PAR_MIN_MACS: usize = 1 << 25;
 
 /// One strided GEMM call, splittable into two along rows or columns of `C`.
 #[derive(Clone, Copy)]
@@ -1036,14 +1044,19 @@ mod tests {
 
     #[test]
     fn all_transposes_match_naive() {
-        // the last two shapes take the k-split and m-split parallel paths
+        // narrow outputs (n ≤ 4) take the dot-product kernel, short reductions the packed one; the
+        // last two shapes take the k-split and m-split parallel paths
         for &(m, n, k) in &[
             (3, 5, 7),
             (20, 9, 33),
             (1, 4, 17),
             (40, 40, 40),
-            (48, 40, 3000),
-            (512, 72, 40),
+            (37, 3, 64),
+            (50, 1, 9),
+            (40, 33, 3),
+            (9, 20, 1),
+            (48, 40, 20_000),
+            (1100, 72, 440),
         ] {
             let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 - 3.0).collect();
             let b: Vec<f32> = (0..k * n).map(|i| (i % 5) as f32 * 0.5 - 1.0).collect();

@@ -10,7 +10,8 @@
 use crate::params::Params;
 use crate::tape::{Tape, Var};
 
-/// Tolerances of a check: an entry passes if `|analytic − numeric| ≤ atol + rtol · max(|a|, |n|)`.
+/// Tolerances of a check: an entry passes if both values are finite and
+/// `|analytic − numeric| ≤ atol + rtol · max(|a|, |n|)` (see [`entry_ok`]).
 #[derive(Clone, Copy, Debug)]
 pub struct GradCheck {
     /// Relative step.
@@ -41,7 +42,7 @@ pub struct GradReport {
     pub checked: usize,
     /// Failures as `(tensor name, index, analytic, numeric)`.
     pub failures: Vec<(String, usize, f32, f32)>,
-    /// Largest `|a − n| / max(|a|, |n|, atol)` seen.
+    /// Largest `|a − n| / max(|a|, |n|, atol)` seen (infinite once a non-finite entry is seen).
     pub worst_rel: f32,
 }
 
@@ -70,9 +71,46 @@ where
     params.zero_grad();
     t.backward(loss, params);
     let analytic = params.grad.clone();
+    compare_with(&mut t, params, cfg, &analytic, f)
+}
+
+/// Compares a given gradient `analytic` (laid out like [`Params::grad`]) against central
+/// differences of the loss recorded by `f`: the comparison half of [`check`], exposed so that a
+/// gradient from elsewhere (or a deliberately wrong one, in tests) goes through the same rule.
+pub fn compare<F>(params: &mut Params, cfg: GradCheck, analytic: &[f32], f: F) -> GradReport
+where
+    F: FnMut(&mut Tape, &Params) -> Var,
+{
+    compare_with(&mut Tape::new(), params, cfg, analytic, f)
+}
+
+/// Whether an analytic entry `a` and a numeric entry `n` agree under `cfg`. Anything
+/// non-finite (either value, or their difference) is a failure: NaN compares false with
+/// everything, so a plain `diff > tol` test would let a NaN pass.
+pub fn entry_ok(cfg: GradCheck, a: f32, n: f32) -> bool {
+    let diff = (a - n).abs();
+    let scale = a.abs().max(n.abs());
+    a.is_finite() && n.is_finite() && diff.is_finite() && diff <= cfg.atol + cfg.rtol * scale
+}
+
+fn compare_with<F>(
+    t: &mut Tape,
+    params: &mut Params,
+    cfg: GradCheck,
+    analytic: &[f32],
+    mut f: F,
+) -> GradReport
+where
+    F: FnMut(&mut Tape, &Params) -> Var,
+{
+    assert_eq!(
+        analytic.len(),
+        params.grad.len(),
+        "gradcheck: analytic gradient size"
+    );
     let mut eval = |p: &Params| -> f32 {
         t.reset();
-        let l = f(&mut t, p);
+        let l = f(t, p);
         t.value(l)[0]
     };
     let mut rep = GradReport::default();
@@ -90,11 +128,17 @@ where
             params.data[i] = v;
             let num = ((lp as f64 - lm as f64) / (2.0 * h as f64)) as f32;
             let a = analytic[i];
+            let ok = entry_ok(cfg, a, num);
             let diff = (a - num).abs();
             let scale = a.abs().max(num.abs());
+            let rel = if diff.is_finite() {
+                diff / scale.max(cfg.atol)
+            } else {
+                f32::INFINITY
+            };
             rep.checked += 1;
-            rep.worst_rel = rep.worst_rel.max(diff / scale.max(cfg.atol));
-            if diff > cfg.atol + cfg.rtol * scale || !a.is_finite() {
+            rep.worst_rel = rep.worst_rel.max(rel);
+            if !ok {
                 rep.failures.push((info.name.clone(), k, a, num));
             }
         }

@@ -1,6 +1,7 @@
 //! Chorus' own network engine: dense `f32` tensors, reverse-mode differentiation over coarse
 //! fused ops, the layers of the thesis' agents (MLP, GRU with BPTT, layer norm, embeddings,
-//! hypernetworks), PyTorch-exact optimisers, and safetensors parameter files.
+//! hypernetworks), optimisers that follow PyTorch's update rules (within 1e-6 relative of torch's
+//! float32 runs in `tests/optim_fixtures.rs`), and safetensors parameter files.
 //!
 //! All parameters of a model live in one [`Params`] store: one contiguous value buffer and one
 //! contiguous gradient buffer, so optimisers, gradient clipping, target-network copies and

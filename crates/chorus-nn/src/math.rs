@@ -243,6 +243,92 @@ multiversion! {
     }
 }
 
+/// AVX-512 forms of [`exp`], [`sigmoid`] and [`tanh`] on 16 lanes: the same polynomials,
+/// clamps and selects as the scalar functions, with fused multiply-adds (so results agree with
+/// them to float rounding). NaN inputs stay NaN, as in the scalar forms.
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod v512 {
+    use std::arch::x86_64::*;
+
+    /// Whether the running CPU has AVX-512F (cached).
+    pub(crate) fn available() -> bool {
+        static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *HAS.get_or_init(|| std::arch::is_x86_feature_detected!("avx512f"))
+    }
+
+    /// `clamp(x, lo, hi)` keeping NaN (`max_ps`/`min_ps` return their second operand on NaN).
+    #[inline(always)]
+    unsafe fn clamp(x: __m512, lo: f32, hi: f32) -> __m512 {
+        _mm512_min_ps(_mm512_set1_ps(hi), _mm512_max_ps(_mm512_set1_ps(lo), x))
+    }
+
+    /// [`super::exp`] on 16 lanes.
+    ///
+    /// # Safety
+    /// AVX-512F must be available.
+    #[inline(always)]
+    pub(crate) unsafe fn exp(x: __m512) -> __m512 {
+        const LOG2E: f32 = std::f32::consts::LOG2_E;
+        const MAGIC: f32 = 12_582_912.0;
+        const LN2_HI: f32 = 0.693_359_4;
+        const LN2_LO: f32 = -2.121_944_4e-4;
+        let x = clamp(x, -87.336_55, 88.0);
+        let magic = _mm512_set1_ps(MAGIC);
+        let t = _mm512_fmadd_ps(x, _mm512_set1_ps(LOG2E), magic);
+        let n = _mm512_sub_ps(t, magic);
+        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(LN2_HI), x);
+        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(LN2_LO), r);
+        let mut p = _mm512_set1_ps(1.0 / 5040.0);
+        for c in [1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+            p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
+        }
+        let bits = _mm512_slli_epi32::<23>(_mm512_add_epi32(
+            _mm512_sub_epi32(_mm512_castps_si512(t), _mm512_set1_epi32(0x4B40_0000)),
+            _mm512_set1_epi32(127),
+        ));
+        _mm512_mul_ps(p, _mm512_castsi512_ps(bits))
+    }
+
+    /// [`super::sigmoid`] on 16 lanes.
+    ///
+    /// # Safety
+    /// AVX-512F must be available.
+    #[inline(always)]
+    pub(crate) unsafe fn sigmoid(x: __m512) -> __m512 {
+        let one = _mm512_set1_ps(1.0);
+        let e = exp(_mm512_sub_ps(_mm512_setzero_ps(), x));
+        _mm512_div_ps(one, _mm512_add_ps(one, e))
+    }
+
+    /// [`super::tanh`] on 16 lanes.
+    ///
+    /// # Safety
+    /// AVX-512F must be available.
+    #[inline(always)]
+    pub(crate) unsafe fn tanh(x0: __m512) -> __m512 {
+        let x = clamp(x0, -7.905_311, 7.905_311);
+        let x2 = _mm512_mul_ps(x, x);
+        let mut p = _mm512_set1_ps(-2.760_768_5e-16);
+        for c in [
+            2.000_188e-13,
+            -8.604_672e-11,
+            5.122_297e-8,
+            1.485_722_4e-5,
+            6.372_619_3e-4,
+            4.893_524_6e-3,
+        ] {
+            p = _mm512_fmadd_ps(x2, p, _mm512_set1_ps(c));
+        }
+        let p = _mm512_mul_ps(x, p);
+        let mut q = _mm512_set1_ps(1.198_258_4e-6);
+        for c in [1.185_347_1e-4, 2.268_434_6e-3, 4.893_525e-3] {
+            q = _mm512_fmadd_ps(x2, q, _mm512_set1_ps(c));
+        }
+        let small = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(_mm512_abs_ps(x0), _mm512_set1_ps(4e-4));
+        _mm512_mask_blend_ps(small, _mm512_div_ps(p, q), x0)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -312,6 +398,46 @@ mod tests {
         let sp = |x: f64| x.max(0.0) + (-x.abs()).exp().ln_1p();
         check("softplus", softplus, sp, -80.0, 80.0, 2_000_000);
         check("softplus", softplus, sp, -1.0, 1.0, 200_000);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx512_forms_match_scalar() {
+        if !v512::available() {
+            return;
+        }
+        #[target_feature(enable = "avx512f")]
+        unsafe fn run(f: unsafe fn(std::arch::x86_64::__m512) -> std::arch::x86_64::__m512, x: &[f32; 16]) -> [f32; 16] {
+            use std::arch::x86_64::*;
+            let mut o = [0f32; 16];
+            _mm512_storeu_ps(o.as_mut_ptr(), f(_mm512_loadu_ps(x.as_ptr())));
+            o
+        }
+        #[target_feature(enable = "avx512f")]
+        unsafe fn e(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 { v512::exp(x) }
+        #[target_feature(enable = "avx512f")]
+        unsafe fn s(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 { v512::sigmoid(x) }
+        #[target_feature(enable = "avx512f")]
+        unsafe fn t(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 { v512::tanh(x) }
+        let fs: [(&str, unsafe fn(std::arch::x86_64::__m512) -> std::arch::x86_64::__m512, fn(f32) -> f32); 3] =
+            [("exp", e, exp), ("sigmoid", s, sigmoid), ("tanh", t, tanh)];
+        for (name, vf, sf) in fs {
+            for chunk in 0..20_000 {
+                let x: [f32; 16] = std::array::from_fn(|l| (chunk * 16 + l) as f32 * 6e-4 - 96.0);
+                // SAFETY: AVX-512F checked above.
+                let got = unsafe { run(vf, &x) };
+                for l in 0..16 {
+                    let want = sf(x[l]);
+                    assert!(
+                        (got[l] - want).abs() <= 4e-7 * want.abs() + 1e-37,
+                        "{name}({}) = {} vs {}", x[l], got[l], want
+                    );
+                }
+            }
+            let nan = [f32::NAN; 16];
+            // SAFETY: as above.
+            assert!(unsafe { run(vf, &nan) }.iter().all(|v| v.is_nan()), "{name}(NaN)");
+        }
     }
 
     #[test]

@@ -6,8 +6,9 @@
 //!
 //! The arithmetic follows PyTorch's single-tensor (`foreach=False`) CPU code path step by step,
 //! so that an f32 run here reproduces a `torch.float32` run to rounding (the fixtures in
-//! `tests/fixtures/{adam,rmsprop,sgd}.json` check it within 1e-6 relative; measured with torch
-//! 2.15 on AVX-512: Adam and SGD bit-identical, RMSprop within 1.2e-7). The multiply-adds torch
+//! `tests/fixtures/{adam,rmsprop,sgd}.json` check it within 1e-6 relative, which is all the tests
+//! assert; a one-off measurement with torch 2.15 on AVX-512 gave Adam and SGD bit-identical,
+//! RMSprop within 1.2e-7). The multiply-adds torch
 //! fuses are fused here too (see the kernels section):
 //! - hyper-parameters are `f64`, like Python floats; per-step scalars (bias corrections, step
 //!   sizes) are computed in `f64` and rounded to `f32` once, as PyTorch does when a Python scalar

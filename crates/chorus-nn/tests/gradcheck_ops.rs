@@ -183,6 +183,66 @@ fn binary_ops_with_broadcasting() {
     }
 }
 
+/// On ties `torch.minimum`/`torch.maximum` give each input half the gradient
+/// (`where(a == b, g/2, g)`, zeroed where the other input wins); so does the tape.
+#[test]
+fn min_max_split_the_gradient_on_ties() {
+    type F = fn(&mut Tape, Var, Var) -> Var;
+    let ops: [(&str, F, [f32; 4], [f32; 4]); 2] = [
+        // a = [1, 2, 3, -1], b = [1, 0, 5, -1]: ties at 0 and 3
+        (
+            "min",
+            |t, a, b| t.minimum(a, b),
+            [1.5, 0.0, 1.0, -2.0],
+            [1.5, 2.0, 0.0, -2.0],
+        ),
+        (
+            "max",
+            |t, a, b| t.maximum(a, b),
+            [1.5, 2.0, 0.0, -2.0],
+            [1.5, 0.0, 1.0, -2.0],
+        ),
+    ];
+    for (name, f, want_a, want_b) in ops {
+        let mut p = Params::new();
+        let a = p.add("a", &[4]);
+        let b = p.add("b", &[4]);
+        p.get_mut(a).copy_from_slice(&[1.0, 2.0, 3.0, -1.0]);
+        p.get_mut(b).copy_from_slice(&[1.0, 0.0, 5.0, -1.0]);
+        let mut t = Tape::new();
+        let (av, bv) = (t.param(&p, a), t.param(&p, b));
+        let y = f(&mut t, av, bv);
+        // seed g = [3, 2, 1, -4]: a tie hands g/2 to each side
+        t.backward_seed(y, &[3.0, 2.0, 1.0, -4.0], &mut p);
+        assert_eq!(p.grad(a), &want_a, "{name}: grad a");
+        assert_eq!(p.grad(b), &want_b, "{name}: grad b");
+    }
+    // Broadcast scalar `b`: its gradient sums the halves of every tie it takes part in.
+    for max in [false, true] {
+        let mut p = Params::new();
+        let a = p.add("a", &[3]);
+        let b = p.add("b", &[1]);
+        p.get_mut(a).copy_from_slice(&[1.0, 1.0, 2.0]);
+        p.get_mut(b)[0] = 1.0;
+        let mut t = Tape::new();
+        let (av, bv) = (t.param(&p, a), t.param(&p, b));
+        let y = if max {
+            t.maximum(av, bv)
+        } else {
+            t.minimum(av, bv)
+        };
+        let l = t.sum(y);
+        t.backward(l, &mut p);
+        let (ga, gb) = if max {
+            ([0.5, 0.5, 1.0], 1.0)
+        } else {
+            ([0.5, 0.5, 0.0], 2.0)
+        };
+        assert_eq!(p.grad(a), &ga, "max={max}: grad a");
+        assert_eq!(p.grad(b), &[gb], "max={max}: grad b");
+    }
+}
+
 #[test]
 fn concat_slice_views_and_gathers() {
     let mut rng = Rng::new(6);

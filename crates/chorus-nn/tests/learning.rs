@@ -151,8 +151,8 @@ fn gru_recalls_the_first_input_with_every_optimiser() {
 
 #[test]
 fn adam_on_the_tape_matches_adam_on_a_closed_form_gradient() {
-    // A linear model's MSE gradient is known in closed form: the tape must produce it exactly
-    // enough that one Adam step from it moves the parameters identically.
+    // A linear model's MSE gradient is known in closed form: the tape must produce it within
+    // 1e-5, and one Adam step from it must move every parameter by lr (within 1e-5).
     let mut rng = Rng::new(3);
     let mut p = Params::new();
     let lin = Linear::new(&mut p, "l", 3, 1, true, WeightInit::Torch, &mut rng);

@@ -1,0 +1,308 @@
+//! The training workflow through the built binary: config errors, run folders, resume after a
+//! `kill -9` with CSVs identical to an uninterrupted run, eval/render, NaN stops, experiments.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn chorus(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_chorus"))
+        .args(args)
+        .output()
+        .expect("running chorus")
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = chorus(args);
+    assert!(
+        o.status.success(),
+        "chorus {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8(o.stdout).unwrap()
+}
+
+/// A clean failure: exit 1, no panic; returns stderr's last line (the error).
+fn fails(args: &[&str]) -> String {
+    let o = chorus(args);
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(!o.status.success(), "chorus {args:?} should fail");
+    assert_eq!(o.status.code(), Some(1), "chorus {args:?}: {err}");
+    assert!(!err.contains("panicked"), "chorus {args:?} panicked: {err}");
+    let last = err.trim_end().lines().last().unwrap_or("").to_string();
+    assert!(last.starts_with("error: "), "{err}");
+    last
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("chorus-train-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn repo_config(name: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../configs")
+        .join(name)
+        .display()
+        .to_string()
+}
+
+/// A small, fast climbing run: QMIX + JIM, 8-episode batches, small networks.
+const SMALL: &[&str] = &[
+    "--set",
+    "run.eval_every=1000",
+    "--set",
+    "run.eval_episodes=3",
+    "--set",
+    "value.batch_size=8",
+    "--set",
+    "value.buffer_size=100",
+    "--set",
+    "value.hidden=32",
+    "--set",
+    "e2s_noveld.hidden=32",
+    "--set",
+    "e2s_noveld.embed=16",
+    "--quiet",
+];
+
+fn train_args<'a>(cfg: &'a str, out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut v = vec!["train", cfg, "--out", out];
+    v.extend_from_slice(SMALL);
+    v.extend_from_slice(extra);
+    v
+}
+
+fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+#[test]
+fn bad_configs_name_the_key_and_the_file() {
+    let d = scratch("bad");
+    let cfg = repo_config("climbing.toml");
+    let typo = d.join("typo.toml");
+    std::fs::write(&typo, "[env]\nname = \"climbing_grid\"\n[value]\nlrr = 1e-3\n").unwrap();
+    let e = fails(&["train", typo.to_str().unwrap(), "--out", d.join("r").to_str().unwrap()]);
+    assert!(e.contains("lrr") && e.contains("typo.toml"), "{e}");
+    let table = d.join("table.toml");
+    std::fs::write(&table, "[env]\nname = \"climbing_grid\"\n[valu]\nlr = 1e-3\n").unwrap();
+    let e = fails(&["train", table.to_str().unwrap()]);
+    assert!(e.contains("valu") && e.contains("table.toml"), "{e}");
+    let ty = d.join("type.toml");
+    std::fs::write(&ty, "[env]\nname = \"climbing_grid\"\n[run]\nframes = \"many\"\n").unwrap();
+    let e = fails(&["train", ty.to_str().unwrap()]);
+    assert!(e.contains("type.toml") && e.contains("frames"), "{e}");
+    let e = fails(&["train", &cfg, "--set", "algo.name=qmox"]);
+    assert!(e.contains("qmox") && e.contains("algo.name"), "{e}");
+    let e = fails(&["train", &cfg, "--set", "value.hiddn=3"]);
+    assert!(e.contains("hiddn") && e.contains("--set value.hiddn"), "{e}");
+    let e = fails(&["train", &cfg, "--set", "noequals"]);
+    assert!(e.contains("noequals"), "{e}");
+    let e = fails(&["train", &cfg, "--set", "algo.intrinsic=rnd", "--set", "algo.intrinsic_mode=eec"]);
+    assert!(e.contains("algo.intrinsic_mode"), "{e}");
+    let e = fails(&["train", &cfg, "--set", "value.gamma=2"]);
+    assert!(e.contains("value.gamma"), "{e}");
+    let e = fails(&["train", &cfg, "--set", "env.name=nope"]);
+    assert!(e.contains("nope"), "{e}");
+    let e = fails(&["train", d.join("missing.toml").to_str().unwrap()]);
+    assert!(e.contains("missing.toml"), "{e}");
+    let e = fails(&["train", "--resume", d.to_str().unwrap()]);
+    assert!(e.contains("run.json"), "{e}");
+    let e = fails(&["eval", d.to_str().unwrap()]);
+    assert!(e.contains("run.json"), "{e}");
+}
+
+#[test]
+fn resume_after_kill_gives_identical_csvs() {
+    let d = scratch("kill");
+    let cfg = repo_config("climbing.toml");
+    let frames = ["--set", "run.frames=12000", "--set", "run.checkpoint_every=1600"];
+    let full = d.join("full");
+    ok(&train_args(&cfg, full.to_str().unwrap(), &frames));
+    // the same run, killed with SIGKILL soon after its first checkpoint
+    let killed = d.join("killed");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_chorus"))
+        .args(train_args(&cfg, killed.to_str().unwrap(), &frames))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while !killed.join("checkpoint.bin").exists() {
+        assert!(t0.elapsed() < Duration::from_secs(120), "no checkpoint appeared");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(Duration::from_millis(150));
+    child.kill().unwrap(); // SIGKILL on Unix
+    child.wait().unwrap();
+    assert!(
+        !killed.join("result.json").exists(),
+        "the run finished before it could be killed; make it longer"
+    );
+    ok(&["train", "--resume", killed.to_str().unwrap(), "--quiet"]);
+    for f in ["episodes.csv", "eval.csv"] {
+        let a = read(&full.join(f));
+        let b = read(&killed.join(f));
+        assert!(a.lines().count() > 10, "{f} too short");
+        assert_eq!(a, b, "{f} differs after kill + resume");
+    }
+    // eval and render work on the run folder
+    let line = ok(&["eval", killed.to_str().unwrap(), "--episodes", "5"]);
+    assert!(line.contains("5 greedy episodes"), "{line}");
+    let gif = d.join("ep.gif");
+    ok(&["render", killed.to_str().unwrap(), "--out", gif.to_str().unwrap()]);
+    assert!(read_bytes(&gif).starts_with(b"GIF8"));
+    // an existing run folder is not overwritten
+    let e = fails(&train_args(&cfg, full.to_str().unwrap(), &frames));
+    assert!(e.contains("already holds a run"), "{e}");
+}
+
+fn read_bytes(p: &Path) -> Vec<u8> {
+    std::fs::read(p).unwrap()
+}
+
+#[test]
+fn stopped_run_resumes_to_the_same_csvs_and_run_json_is_complete() {
+    let d = scratch("stop");
+    let cfg = repo_config("climbing.toml");
+    let frames = [
+        "--set",
+        "run.frames=4000",
+        "--set",
+        "run.checkpoint_every=1200",
+        "--set",
+        "algo.name=vdn",
+    ];
+    let a = d.join("a");
+    let out = ok(&train_args(&cfg, a.to_str().unwrap(), &frames));
+    assert!(out.lines().last().unwrap().starts_with("steps_per_s "), "{out}");
+    let b = d.join("b");
+    let o = Command::new(env!("CARGO_BIN_EXE_chorus"))
+        .args(train_args(&cfg, b.to_str().unwrap(), &frames))
+        .env("CHORUS_STOP_AFTER_FRAMES", "2000")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    ok(&["train", "--resume", b.to_str().unwrap(), "--quiet"]);
+    for f in ["episodes.csv", "eval.csv"] {
+        assert_eq!(read(&a.join(f)), read(&b.join(f)), "{f}");
+    }
+    let eps = read(&a.join("episodes.csv"));
+    assert_eq!(eps.lines().next().unwrap(), "step,episode,return_ext,return_int,length,success");
+    assert_eq!(eps.lines().count(), 1 + 4000 / 40);
+    let ev = read(&a.join("eval.csv"));
+    assert_eq!(ev.lines().next().unwrap(), "step,return_mean,return_std,success_rate");
+    assert_eq!(ev.lines().count(), 1 + 4);
+    let info: serde_json::Value = serde_json::from_str(&read(&a.join("run.json"))).unwrap();
+    assert_eq!(info["algorithm"], "vdn+jim");
+    assert_eq!(info["setting"], "climbing_grid/2a-c30");
+    assert_eq!(info["config"]["value"]["batch_size"], 8);
+    assert_eq!(info["config"]["value"]["per_alpha"], 0.6);
+    assert!(info["machine"].as_str().unwrap().contains("cores"));
+    assert!(info["commit"].is_string());
+}
+
+#[test]
+fn a_diverging_run_stops_with_a_clear_message() {
+    let d = scratch("nan");
+    let cfg = repo_config("climbing.toml");
+    let r = d.join("r");
+    let e = fails(&train_args(
+        &cfg,
+        r.to_str().unwrap(),
+        &[
+            "--set",
+            "run.frames=20000",
+            "--set",
+            "run.checkpoint_every=200",
+            "--set",
+            "value.lr=1e30",
+            "--set",
+            "value.max_grad_norm=1e30",
+        ],
+    ));
+    assert!(e.contains("non-finite") && e.contains("checkpoint"), "{e}");
+    assert!(r.join("checkpoint.bin").exists());
+}
+
+#[test]
+fn an_experiment_writes_summary_and_plots() {
+    let d = scratch("exp");
+    let base = repo_config("climbing.toml");
+    let exp = d.join("tiny.toml");
+    std::fs::write(
+        &exp,
+        format!(
+            r#"[experiment]
+name = "tiny"
+figure = "Fig. 4.5"
+base = "{base}"
+settings = ["climbing_grid/2a-c30", "climbing_grid/2a-c200"]
+seeds = 2
+
+[budget.quick]
+"run.frames" = 800
+"run.eval_every" = 400
+"run.eval_episodes" = 2
+"value.batch_size" = 4
+"value.hidden" = 16
+"e2s_noveld.hidden" = 16
+
+[[algorithm]]
+name = "qmix"
+[algorithm.set]
+"algo.intrinsic" = "none"
+
+[[algorithm]]
+name = "qmix+jim"
+[algorithm.set]
+"algo.intrinsic" = "e2s-noveld"
+"#
+        ),
+    )
+    .unwrap();
+    let out = d.join("out");
+    let args = [
+        "experiment",
+        exp.to_str().unwrap(),
+        "--jobs",
+        "2",
+        "--settings",
+        "climbing_grid/2a-c200",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    ok(&args);
+    let s: serde_json::Value = serde_json::from_str(&read(&out.join("summary.json"))).unwrap();
+    assert_eq!(s["experiment"], "tiny");
+    assert_eq!(s["budget"], "quick");
+    let groups = s["groups"].as_array().unwrap();
+    assert_eq!(groups.len(), 2);
+    for g in groups {
+        assert_eq!(g["setting"], "climbing_grid/2a-c200");
+        assert_eq!(g["n_runs"], 2);
+        assert!(g["n_optimal"].as_u64().unwrap() <= 2);
+        assert!(g["steps_per_s"].as_f64().unwrap() > 0.0);
+        let runs = g["runs"].as_array().unwrap();
+        assert_eq!(runs[0]["seed"], 1);
+        assert!(runs[1]["final_return"].is_f64());
+        assert!(runs[1]["optimal"].is_boolean());
+    }
+    assert_eq!(groups[1]["algorithm"], "qmix+jim");
+    let md = read(&out.join("summary.md"));
+    assert!(md.contains("positive reward: 0.06% (1 of 1600)"), "{md}");
+    for p in ["climbing_grid_2a-c200_eval.png", "climbing_grid_2a-c200_final.png", "climbing_grid_2a-c200_reward.png"] {
+        assert!(read_bytes(&out.join("plots").join(p)).starts_with(b"\x89PNG"), "{p}");
+    }
+    // a second call reuses the finished runs
+    let t0 = Instant::now();
+    ok(&args);
+    assert!(t0.elapsed() < Duration::from_secs(20));
+    let e = fails(&["experiment", exp.to_str().unwrap(), "--settings", "climbing_grid/2a-c999"]);
+    assert!(e.contains("2a-c999"), "{e}");
+    let e = fails(&["experiment", "no-such-experiment"]);
+    assert!(e.contains("no-such-experiment"), "{e}");
+}

@@ -1,0 +1,14 @@
+//! Records the git commit Chorus is built from, for `run.json`.
+fn main() {
+    println!("cargo:rerun-if-changed=../../.git/HEAD");
+    println!("cargo:rerun-if-changed=../../.git/refs/heads");
+    if let Ok(out) = std::process::Command::new("git")
+        .args(["rev-parse", "--short=12", "HEAD"])
+        .output()
+    {
+        if out.status.success() {
+            let c = String::from_utf8_lossy(&out.stdout).trim().to_string();
+            println!("cargo:rustc-env=CHORUS_COMMIT={c}");
+        }
+    }
+}

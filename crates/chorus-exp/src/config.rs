@@ -1,0 +1,412 @@
+//! Run configs: one TOML file per run (see `configs/`), validated on load. Every table has
+//! documented defaults; an unknown or mistyped key is an error naming the key and the file.
+//! `--set key.path=value` overrides any key (the value is read as TOML, else as a string).
+
+use std::path::Path;
+
+use chorus_learn::intrinsic::jim::{IntrinsicAlgo, IntrinsicMode};
+use chorus_learn::intrinsic::NoveltyConfig;
+use chorus_learn::value::{Mixing, QmixConfig, ValueConfig};
+use chorus_learn::OffPolicySetup;
+use serde::{Deserialize, Serialize};
+
+/// Errors of loading a config.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file cannot be read.
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        /// The path.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed or does not fit the schema.
+    #[error("{origin}: {msg}")]
+    Invalid {
+        /// File (and `--set` key) the error comes from.
+        origin: String,
+        /// What is wrong, naming the key.
+        msg: String,
+    },
+    /// A `--set` argument is not `key.path=value`.
+    #[error("--set {0}: expected key.path=value")]
+    BadSet(String),
+}
+
+/// `[env]`: which environment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvConfig {
+    /// Registry name (`chorus env list`).
+    pub name: String,
+    /// Preset (default: the environment's default preset).
+    #[serde(default)]
+    pub preset: Option<String>,
+    /// Overrides of the environment's own configuration (a table; unknown keys are errors).
+    #[serde(default)]
+    pub config: Option<toml::Table>,
+}
+
+/// `[algo]`: which learner and which intrinsic reward.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlgoConfig {
+    /// `qmix`, `vdn` or `iql` (`qmix`).
+    pub name: Mixing,
+    /// `none`, `rnd`, `noveld`, `e3b` or `e2s-noveld` (`none`).
+    pub intrinsic: IntrinsicAlgo,
+    /// `joint` (JIM), `local` (LIM), `llec` (JIM-LLEC) or `eec` (JIM-EEC) (`joint`).
+    pub intrinsic_mode: IntrinsicMode,
+    /// Weight β of the intrinsic reward, `r = r_ext + β r_int` (thesis §4.4; 0.1, the code's
+    /// default; the per-task configs set the scripts' values).
+    pub beta: f64,
+}
+
+impl Default for AlgoConfig {
+    fn default() -> Self {
+        AlgoConfig {
+            name: Mixing::Qmix,
+            intrinsic: IntrinsicAlgo::None,
+            intrinsic_mode: IntrinsicMode::Joint,
+            beta: 0.1,
+        }
+    }
+}
+
+/// `[run]`: budget, seed and bookkeeping.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Training frames (environment steps) (1 000 000).
+    pub frames: u64,
+    /// Seed of everything random in the run (1).
+    pub seed: u64,
+    /// Frames between greedy evaluations (100 000, the authors').
+    pub eval_every: u64,
+    /// Greedy episodes per evaluation (10; the authors ran 1).
+    pub eval_episodes: usize,
+    /// Frames between checkpoints (0: only at the end) (500 000).
+    pub checkpoint_every: u64,
+    /// What counts as success: `auto` (the task's optimum: the climbing game's spike, i.e. a
+    /// positive return; the matrix games' best payoff; all preys caught; the box in a corner;
+    /// both agents on orange landmarks), `positive_return`, `terminated`, `reward_at_least:X`
+    /// (some step's team reward ≥ X) or `none`.
+    pub success: String,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            frames: 1_000_000,
+            seed: 1,
+            eval_every: 100_000,
+            eval_episodes: 10,
+            checkpoint_every: 500_000,
+            success: "auto".into(),
+        }
+    }
+}
+
+/// A whole run config.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// What the config reproduces (free text, e.g. "thesis §4.7.1, Fig. 4.5").
+    #[serde(default)]
+    pub description: String,
+    /// The environment.
+    pub env: EnvConfig,
+    /// The learner and intrinsic reward.
+    #[serde(default)]
+    pub algo: AlgoConfig,
+    /// Budget and bookkeeping.
+    #[serde(default)]
+    pub run: RunConfig,
+    /// IQL/VDN/QMIX settings.
+    #[serde(default)]
+    pub value: ValueConfig,
+    /// QMIX mixer settings.
+    #[serde(default)]
+    pub qmix: QmixConfig,
+    /// `algo.intrinsic = "rnd"` settings.
+    #[serde(default)]
+    pub rnd: NoveltyConfig,
+    /// `algo.intrinsic = "noveld"` settings.
+    #[serde(default)]
+    pub noveld: NoveltyConfig,
+    /// `algo.intrinsic = "e3b"` settings.
+    #[serde(default)]
+    pub e3b: NoveltyConfig,
+    /// `algo.intrinsic = "e2s-noveld"` settings (JIM, LIM and the ablations).
+    #[serde(default)]
+    pub e2s_noveld: NoveltyConfig,
+}
+
+/// How success of an episode is judged.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Success {
+    /// Never (tasks without an optimum to reach, e.g. simple_spread).
+    Never,
+    /// The episode's extrinsic return is positive.
+    PositiveReturn,
+    /// The episode ended in a terminal state.
+    Terminated,
+    /// Some step's team reward reached this value.
+    RewardAtLeast(f32),
+}
+
+impl Success {
+    /// Whether an episode counts as a success.
+    pub fn judge(self, st: &chorus_learn::EpisodeStats) -> bool {
+        match self {
+            Success::Never => false,
+            Success::PositiveReturn => st.return_ext > 0.0,
+            Success::Terminated => st.terminated,
+            Success::RewardAtLeast(x) => st.max_reward >= x - 1e-5,
+        }
+    }
+}
+
+fn set_path(root: &mut toml::Table, path: &str, value: toml::Value) -> Result<(), String> {
+    let parts: Vec<&str> = path.split('.').collect();
+    let mut t = root;
+    for (k, part) in parts.iter().enumerate() {
+        if part.is_empty() {
+            return Err(format!("empty component in key `{path}`"));
+        }
+        if k + 1 == parts.len() {
+            t.insert(part.to_string(), value);
+            return Ok(());
+        }
+        let entry = t
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        t = match entry {
+            toml::Value::Table(tt) => tt,
+            _ => return Err(format!("`{}` is not a table", parts[..=k].join("."))),
+        };
+    }
+    Ok(())
+}
+
+/// Parses one `key.path=value` override; the value is TOML (`7e-4`, `true`, `"x"`, `[1, 2]`)
+/// or, failing that, a bare string (`qmix`).
+pub fn parse_set(s: &str) -> Result<(String, toml::Value), ConfigError> {
+    let (k, v) = s.split_once('=').ok_or_else(|| ConfigError::BadSet(s.into()))?;
+    let (k, v) = (k.trim(), v.trim());
+    if k.is_empty() {
+        return Err(ConfigError::BadSet(s.into()));
+    }
+    let value = match format!("v = {v}").parse::<toml::Table>() {
+        Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(v.into())),
+        Err(_) => toml::Value::String(v.into()),
+    };
+    Ok((k.to_string(), value))
+}
+
+fn from_table(table: toml::Table, origin: &str) -> Result<Config, ConfigError> {
+    let cfg: Config = toml::Value::Table(table)
+        .try_into()
+        .map_err(|e: toml::de::Error| ConfigError::Invalid {
+            origin: origin.into(),
+            msg: e.message().trim().to_string(),
+        })?;
+    cfg.validate(origin)?;
+    Ok(cfg)
+}
+
+impl Config {
+    /// Reads `path`, applies `sets` (`key.path=value`), validates.
+    pub fn load(path: &Path, sets: &[String]) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::parse(&text, &path.display().to_string(), sets)
+    }
+
+    /// Parses TOML `text` (from `origin`, for messages) with `sets` applied.
+    pub fn parse(text: &str, origin: &str, sets: &[String]) -> Result<Config, ConfigError> {
+        let located = |e: toml::de::Error| {
+            let mut msg = e.message().trim().to_string();
+            if let Some(span) = e.span() {
+                let before = &text[..span.start.min(text.len())];
+                let line = before.matches('\n').count() + 1;
+                let content = text.lines().nth(line - 1).unwrap_or("").trim();
+                msg = format!("line {line} (`{content}`): {msg}");
+            }
+            ConfigError::Invalid {
+                origin: origin.into(),
+                msg,
+            }
+        };
+        let table: toml::Table = text.parse().map_err(located)?;
+        // Deserialise the text itself first: its errors carry the line of the offending key.
+        let direct: Config = toml::from_str(text).map_err(located)?;
+        direct.validate(origin)?;
+        if sets.is_empty() {
+            return from_table(table, origin);
+        }
+        // Check the file alone first, so an error is blamed on the file or on one --set.
+        from_table(table.clone(), origin)?;
+        let mut merged = table;
+        for s in sets {
+            let (k, v) = parse_set(s)?;
+            let mut probe = merged.clone();
+            set_path(&mut probe, &k, v).map_err(|msg| ConfigError::Invalid {
+                origin: format!("--set {k}"),
+                msg,
+            })?;
+            from_table(probe.clone(), &format!("{origin} with --set {k}"))?;
+            merged = probe;
+        }
+        from_table(merged, origin)
+    }
+
+    /// Range checks that serde cannot express.
+    pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
+        let bad = |key: &str, why: &str| ConfigError::Invalid {
+            origin: origin.into(),
+            msg: format!("`{key}` {why}"),
+        };
+        if self.run.frames == 0 {
+            return Err(bad("run.frames", "must be at least 1"));
+        }
+        if self.run.eval_every == 0 {
+            return Err(bad("run.eval_every", "must be at least 1"));
+        }
+        if self.run.eval_episodes == 0 {
+            return Err(bad("run.eval_episodes", "must be at least 1"));
+        }
+        self.success_rule()
+            .map_err(|m| bad("run.success", &m))?;
+        self.value
+            .validate("value")
+            .map_err(|e| ConfigError::Invalid {
+                origin: origin.into(),
+                msg: e.to_string(),
+            })?;
+        self.novelty()
+            .validate(self.novelty_table())
+            .map_err(|e| ConfigError::Invalid {
+                origin: origin.into(),
+                msg: e.to_string(),
+            })?;
+        if matches!(
+            self.algo.intrinsic_mode,
+            IntrinsicMode::Llec | IntrinsicMode::Eec
+        ) && self.algo.intrinsic != IntrinsicAlgo::E2sNoveld
+        {
+            return Err(bad(
+                "algo.intrinsic_mode",
+                "`llec` and `eec` are ablations of `algo.intrinsic = \"e2s-noveld\"`",
+            ));
+        }
+        if !(self.algo.beta >= 0.0 && self.algo.beta.is_finite()) {
+            return Err(bad("algo.beta", "must be a non-negative number"));
+        }
+        Ok(())
+    }
+
+    /// The table holding the active intrinsic module's settings.
+    pub fn novelty_table(&self) -> &'static str {
+        match self.algo.intrinsic {
+            IntrinsicAlgo::Rnd => "rnd",
+            IntrinsicAlgo::Noveld => "noveld",
+            IntrinsicAlgo::E3b => "e3b",
+            IntrinsicAlgo::None | IntrinsicAlgo::E2sNoveld => "e2s_noveld",
+        }
+    }
+
+    /// The active intrinsic module's settings.
+    pub fn novelty(&self) -> &NoveltyConfig {
+        match self.algo.intrinsic {
+            IntrinsicAlgo::Rnd => &self.rnd,
+            IntrinsicAlgo::Noveld => &self.noveld,
+            IntrinsicAlgo::E3b => &self.e3b,
+            IntrinsicAlgo::None | IntrinsicAlgo::E2sNoveld => &self.e2s_noveld,
+        }
+    }
+
+    /// The algorithm's display name as in the thesis' figures: `qmix`, `qmix+jim`, `qmix+lim`,
+    /// `qmix+jim-llec`, `qmix+jim-eec`, `vdn+rnd`, `iql+noveld-local`, …
+    pub fn algorithm_name(&self) -> String {
+        let base = self.algo.name.name();
+        let mode = self.algo.intrinsic_mode;
+        match self.algo.intrinsic {
+            IntrinsicAlgo::None => base.to_string(),
+            IntrinsicAlgo::E2sNoveld => match mode {
+                IntrinsicMode::Joint => format!("{base}+jim"),
+                IntrinsicMode::Local => format!("{base}+lim"),
+                IntrinsicMode::Llec => format!("{base}+jim-llec"),
+                IntrinsicMode::Eec => format!("{base}+jim-eec"),
+            },
+            other => match mode {
+                IntrinsicMode::Local => format!("{base}+{}-local", other.name()),
+                _ => format!("{base}+{}", other.name()),
+            },
+        }
+    }
+
+    /// The success rule for this task.
+    pub fn success_rule(&self) -> Result<Success, String> {
+        let s = self.run.success.as_str();
+        Ok(match s {
+            "none" => Success::Never,
+            "positive_return" => Success::PositiveReturn,
+            "terminated" => Success::Terminated,
+            "auto" => match self.env.name.as_str() {
+                "climbing_grid" => Success::PositiveReturn,
+                "climbing_matrix" | "penalty" => {
+                    let overrides = self.env_overrides();
+                    let b = chorus_zoo::reward_bounds(
+                        &self.env.name,
+                        self.env.preset.as_deref(),
+                        overrides.as_ref(),
+                    )
+                    .map_err(|e| e.to_string())?;
+                    Success::RewardAtLeast(b.hi)
+                }
+                "predator_prey" | "box_pushing" => Success::Terminated,
+                "coordinated_placement" => Success::RewardAtLeast(10.0),
+                _ => Success::Never,
+            },
+            other => match other.strip_prefix("reward_at_least:") {
+                Some(x) => Success::RewardAtLeast(
+                    x.trim()
+                        .parse()
+                        .map_err(|_| format!("`{other}`: the threshold is not a number"))?,
+                ),
+                None => {
+                    return Err(format!(
+                        "unknown rule `{other}` (auto, positive_return, terminated, reward_at_least:X, none)"
+                    ))
+                }
+            },
+        })
+    }
+
+    /// The environment overrides as JSON (what `chorus_zoo::make_with` takes).
+    pub fn env_overrides(&self) -> Option<serde_json::Value> {
+        self.env
+            .config
+            .as_ref()
+            .map(|t| serde_json::to_value(t).expect("TOML tables convert to JSON"))
+    }
+
+    /// The learner setup.
+    pub fn setup(&self) -> OffPolicySetup {
+        OffPolicySetup {
+            mixing: self.algo.name,
+            value: self.value.clone(),
+            qmix: self.qmix.clone(),
+            intrinsic: self.algo.intrinsic,
+            intrinsic_mode: self.algo.intrinsic_mode,
+            novelty: self.novelty().clone(),
+            beta: self.algo.beta,
+            frames: self.run.frames,
+            seed: self.run.seed,
+        }
+    }
+}

@@ -1,0 +1,544 @@
+//! Named experiments (one per thesis figure, `configs/NAME.toml`): every (algorithm, setting,
+//! seed) run as a `chorus train` child process, up to `jobs` at once, then `summary.json`,
+//! `summary.md` and PNG plots in the thesis' style.
+//!
+//! An experiment folder can be re-run: finished runs (with `result.json`) are kept, runs that
+//! were interrupted are resumed from their checkpoints.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::plot::{self, Curve, Strip};
+use crate::run::{RunInfo, RunResult};
+
+/// `[experiment]` of an experiment file.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentMeta {
+    /// Name (the file stem, e.g. `fig4.5`).
+    pub name: String,
+    /// The thesis figure or table it reproduces.
+    pub figure: String,
+    /// Thesis section.
+    #[serde(default)]
+    pub section: String,
+    /// Free text.
+    #[serde(default)]
+    pub description: String,
+    /// The run config every job starts from, relative to the experiment file.
+    pub base: String,
+    /// Settings `ENV/PRESET` run by default.
+    pub settings: Vec<String>,
+    /// Seeds per (algorithm, setting) by default.
+    #[serde(default = "default_seeds")]
+    pub seeds: usize,
+    /// Run one job at a time on one thread (speed measurements, Fig. 4.13).
+    #[serde(default)]
+    pub exclusive: bool,
+}
+
+fn default_seeds() -> usize {
+    5
+}
+
+/// One algorithm of an experiment: a name and the config keys that make it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AlgorithmSpec {
+    /// Display name (`qmix`, `qmix+jim`, …).
+    pub name: String,
+    /// `key.path = value` overrides on top of the base config.
+    #[serde(default)]
+    pub set: toml::Table,
+}
+
+/// A whole experiment file.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentFile {
+    /// What it is.
+    pub experiment: ExperimentMeta,
+    /// Overrides per budget (`quick`, `full`): `"run.frames" = 600000`, …
+    #[serde(default)]
+    pub budget: BTreeMap<String, toml::Table>,
+    /// Overrides per setting (`"climbing_grid/2a-c100" = { "run.frames" = 2000000 }`), applied
+    /// after the budget's.
+    #[serde(default)]
+    pub setting: BTreeMap<String, toml::Table>,
+    /// The algorithms compared.
+    pub algorithm: Vec<AlgorithmSpec>,
+}
+
+/// Options of [`run_experiment`].
+#[derive(Clone, Debug)]
+pub struct ExperimentOptions {
+    /// Budget name (`quick`, `full`, …).
+    pub budget: String,
+    /// Seeds per group (default: the file's).
+    pub seeds: Option<usize>,
+    /// First seed (1).
+    pub first_seed: u64,
+    /// Parallel processes.
+    pub jobs: usize,
+    /// Only these settings.
+    pub settings: Option<Vec<String>>,
+    /// Only these algorithms.
+    pub algorithms: Option<Vec<String>>,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Show progress.
+    pub progress: bool,
+}
+
+/// One job of an experiment.
+#[derive(Clone, Debug)]
+pub struct Job {
+    /// Algorithm display name.
+    pub algorithm: String,
+    /// `ENV/PRESET`.
+    pub setting: String,
+    /// Seed.
+    pub seed: u64,
+    /// Run folder.
+    pub dir: PathBuf,
+    /// `--set` arguments.
+    pub sets: Vec<String>,
+}
+
+/// Finds `configs/NAME.toml` (or takes a path).
+pub fn locate(name: &str) -> Result<PathBuf> {
+    let p = Path::new(name);
+    if p.extension().is_some_and(|e| e == "toml") && p.is_file() {
+        return Ok(p.to_path_buf());
+    }
+    let mut tried = Vec::new();
+    for base in ["configs", "../configs", "../../configs"] {
+        let c = Path::new(base).join(format!("{name}.toml"));
+        if c.is_file() {
+            return Ok(c);
+        }
+        tried.push(c.display().to_string());
+    }
+    let known: Vec<String> = fs::read_dir("configs")
+        .map(|rd| {
+            rd.flatten()
+                .filter_map(|e| {
+                    let t = fs::read_to_string(e.path()).ok()?;
+                    let stem = e.path().file_stem()?.to_string_lossy().to_string();
+                    t.contains("[experiment]").then_some(stem)
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    bail!(
+        "no experiment `{name}` (looked for {}); known: {}",
+        tried.join(", "),
+        if known.is_empty() {
+            "none found in ./configs".to_string()
+        } else {
+            known.join(", ")
+        }
+    )
+}
+
+/// Reads and checks an experiment file.
+pub fn load(path: &Path) -> Result<ExperimentFile> {
+    let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let f: ExperimentFile =
+        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message().trim()))?;
+    if f.algorithm.is_empty() {
+        bail!("{}: no [[algorithm]]", path.display());
+    }
+    Ok(f)
+}
+
+fn to_sets(t: &toml::Table) -> Vec<String> {
+    t.iter().map(|(k, v)| format!("{k}={v}")).collect()
+}
+
+/// The jobs of an experiment (checks each resolved config).
+pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(PathBuf, Vec<Job>)> {
+    let base = path
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join(&f.experiment.base);
+    let budget = f.budget.get(&o.budget).with_context(|| {
+        format!(
+            "{}: no budget `{}` (has: {})",
+            path.display(),
+            o.budget,
+            f.budget.keys().cloned().collect::<Vec<_>>().join(", ")
+        )
+    })?;
+    let settings = match &o.settings {
+        Some(s) => s.clone(),
+        None => f.experiment.settings.clone(),
+    };
+    let algos: Vec<&AlgorithmSpec> = match &o.algorithms {
+        Some(names) => {
+            let mut v = Vec::new();
+            for n in names {
+                v.push(f.algorithm.iter().find(|a| &a.name == n).with_context(|| {
+                    format!(
+                        "{}: no algorithm `{n}` (has: {})",
+                        path.display(),
+                        f.algorithm.iter().map(|a| a.name.as_str()).collect::<Vec<_>>().join(", ")
+                    )
+                })?);
+            }
+            v
+        }
+        None => f.algorithm.iter().collect(),
+    };
+    let seeds = o.seeds.unwrap_or(f.experiment.seeds);
+    if seeds == 0 {
+        bail!("--seeds must be at least 1");
+    }
+    let mut jobs = Vec::new();
+    for setting in &settings {
+        let (env, preset) = setting
+            .split_once('/')
+            .with_context(|| format!("setting `{setting}` is not ENV/PRESET"))?;
+        chorus_zoo::presets(env)
+            .ok()
+            .filter(|p| p.contains(&preset))
+            .with_context(|| format!("setting `{setting}`: no such environment preset"))?;
+        for a in &algos {
+            for k in 0..seeds {
+                let seed = o.first_seed + k as u64;
+                let mut sets = vec![format!("env.name=\"{env}\""), format!("env.preset=\"{preset}\"")];
+                sets.extend(to_sets(budget));
+                if let Some(t) = f.setting.get(setting) {
+                    sets.extend(to_sets(t));
+                }
+                sets.extend(to_sets(&a.set));
+                sets.push(format!("run.seed={seed}"));
+                let cfg = Config::load(&base, &sets)
+                    .with_context(|| format!("algorithm `{}`, setting `{setting}`", a.name))?;
+                let _ = cfg;
+                let dir = o
+                    .out
+                    .join("runs")
+                    .join(&a.name)
+                    .join(setting.replace('/', "_"))
+                    .join(format!("seed{seed}"));
+                jobs.push(Job {
+                    algorithm: a.name.clone(),
+                    setting: setting.clone(),
+                    seed,
+                    dir,
+                    sets,
+                });
+            }
+        }
+    }
+    Ok((base, jobs))
+}
+
+/// Runs every job (skipping finished ones), then writes the summary and plots.
+pub fn run_experiment(name: &str, o: &ExperimentOptions) -> Result<Summary> {
+    let path = locate(name)?;
+    let f = load(&path)?;
+    let (base, jobs) = plan(&path, &f, o)?;
+    fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
+    let exe = std::env::current_exe().context("locating the chorus binary")?;
+    let jobs_n = if f.experiment.exclusive { 1 } else { o.jobs.max(1) };
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let one_thread = f.experiment.exclusive || jobs_n >= cores;
+    let todo: Vec<&Job> = jobs
+        .iter()
+        .filter(|j| !j.dir.join("result.json").is_file())
+        .collect();
+    tracing::info!(
+        experiment = %f.experiment.name,
+        runs = jobs.len(),
+        to_run = todo.len(),
+        jobs = jobs_n,
+        "experiment"
+    );
+    let bar = if o.progress {
+        let b = indicatif::ProgressBar::new(jobs.len() as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs {msg}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        b.set_position((jobs.len() - todo.len()) as u64);
+        b
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let mut running: Vec<(Child, &Job)> = Vec::new();
+    let mut queue = todo.into_iter();
+    let mut failures = Vec::new();
+    loop {
+        while running.len() < jobs_n {
+            let Some(job) = queue.next() else { break };
+            fs::create_dir_all(&job.dir)?;
+            let log = fs::File::create(job.dir.join("train.log"))?;
+            let mut cmd = Command::new(&exe);
+            cmd.arg("train");
+            if job.dir.join("run.json").is_file() {
+                cmd.arg("--resume").arg(&job.dir);
+            } else {
+                cmd.arg(&base);
+                for s in &job.sets {
+                    cmd.arg("--set").arg(s);
+                }
+                cmd.arg("--out").arg(&job.dir);
+            }
+            cmd.arg("--quiet");
+            if one_thread {
+                cmd.env("CHORUS_NN_THREADS", "1");
+            }
+            cmd.stdin(Stdio::null())
+                .stdout(log.try_clone()?)
+                .stderr(log);
+            let child = cmd
+                .spawn()
+                .with_context(|| format!("starting {}", exe.display()))?;
+            bar.set_message(format!("{} {} seed {}", job.algorithm, job.setting, job.seed));
+            running.push((child, job));
+        }
+        if running.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        let mut k = 0;
+        while k < running.len() {
+            if let Some(status) = running[k].0.try_wait()? {
+                let (_, job) = running.swap_remove(k);
+                bar.inc(1);
+                if !status.success() {
+                    let log = job.dir.join("train.log");
+                    let tail = fs::read_to_string(&log).unwrap_or_default();
+                    let last = tail.lines().last().unwrap_or("").to_string();
+                    failures.push(format!(
+                        "{} {} seed {}: {last} (log: {})",
+                        job.algorithm,
+                        job.setting,
+                        job.seed,
+                        log.display()
+                    ));
+                }
+            } else {
+                k += 1;
+            }
+        }
+    }
+    bar.finish_and_clear();
+    let summary = summarise(&f, &o.budget, &jobs, &o.out)?;
+    if !failures.is_empty() {
+        bail!("{} run(s) failed:\n{}", failures.len(), failures.join("\n"));
+    }
+    Ok(summary)
+}
+
+/// `summary.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Summary {
+    /// Experiment name.
+    pub experiment: String,
+    /// Budget name.
+    pub budget: String,
+    /// One group per (algorithm, setting).
+    pub groups: Vec<Group>,
+}
+
+/// One (algorithm, setting) group.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Group {
+    /// Algorithm display name.
+    pub algorithm: String,
+    /// `ENV/PRESET`.
+    pub setting: String,
+    /// Finished runs.
+    pub n_runs: usize,
+    /// Runs whose last greedy evaluation reached the optimum (success rate ≥ 0.5).
+    pub n_optimal: usize,
+    /// Mean frames per second over the runs.
+    pub steps_per_s: f64,
+    /// Per run.
+    pub runs: Vec<RunSummary>,
+}
+
+/// One run in a group.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunSummary {
+    /// Seed.
+    pub seed: u64,
+    /// Mean greedy return of the last evaluation.
+    pub final_return: f64,
+    /// Whether the last evaluation reached the optimum.
+    pub optimal: bool,
+}
+
+fn read_eval(dir: &Path) -> Vec<(f64, f64)> {
+    let Ok(text) = fs::read_to_string(dir.join("eval.csv")) else {
+        return Vec::new();
+    };
+    text.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let mut it = l.split(',');
+            let s: f64 = it.next()?.parse().ok()?;
+            let r: f64 = it.next()?.parse().ok()?;
+            Some((s, r))
+        })
+        .collect()
+}
+
+/// Fraction of joint positions with a positive reward in a 2-agent climbing setting, and its
+/// reward grid (for the heat map).
+pub fn climbing_landscape(setting: &str) -> Option<(f64, usize, Vec<f64>)> {
+    let preset = setting.strip_prefix("climbing_grid/")?;
+    let cfg = chorus_gridworld::climbing::ClimbingGridConfig::preset(preset).ok()?;
+    if cfg.n_agents != 2 {
+        return None;
+    }
+    let d = cfg.d;
+    let env = chorus_gridworld::climbing::ClimbingGrid::new(cfg).ok()?;
+    let mut grid = Vec::with_capacity(d * d);
+    // rows = agent 1's position (y), columns = agent 0's (x), as Fig. 4.4
+    for y in 0..d {
+        for x in 0..d {
+            grid.push(env.reward_at(&[x, y]) as f64);
+        }
+    }
+    let pos = grid.iter().filter(|&&r| r > 0.0).count() as f64 / (d * d) as f64;
+    Some((pos, d, grid))
+}
+
+/// Aggregates the run folders of `jobs` into `summary.json`, `summary.md` and plots.
+pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> Result<Summary> {
+    let mut groups: Vec<Group> = Vec::new();
+    let mut curves: BTreeMap<String, Vec<Curve>> = BTreeMap::new();
+    let mut order: Vec<(String, String)> = Vec::new();
+    for j in jobs {
+        let key = (j.algorithm.clone(), j.setting.clone());
+        if !order.contains(&key) {
+            order.push(key);
+        }
+    }
+    for (alg, setting) in &order {
+        let mut runs = Vec::new();
+        let mut speeds = Vec::new();
+        let mut series = Vec::new();
+        for j in jobs.iter().filter(|j| &j.algorithm == alg && &j.setting == setting) {
+            let Ok(text) = fs::read_to_string(j.dir.join("result.json")) else {
+                continue;
+            };
+            let Ok(r) = serde_json::from_str::<RunResult>(&text) else {
+                continue;
+            };
+            runs.push(RunSummary {
+                seed: j.seed,
+                final_return: r.final_return,
+                optimal: r.final_success_rate >= 0.5,
+            });
+            speeds.push(r.steps_per_s);
+            series.push(read_eval(&j.dir));
+        }
+        let grid: Vec<f64> = series
+            .iter()
+            .max_by_key(|s| s.len())
+            .map(|s| s.iter().map(|p| p.0).collect())
+            .unwrap_or_default();
+        let aligned = crate::stats::align_last(&series, &grid);
+        let (mean, std) = crate::stats::band(&aligned);
+        curves.entry(setting.clone()).or_default().push(Curve {
+            label: alg.clone(),
+            x: grid,
+            mean,
+            std,
+        });
+        groups.push(Group {
+            algorithm: alg.clone(),
+            setting: setting.clone(),
+            n_runs: runs.len(),
+            n_optimal: runs.iter().filter(|r| r.optimal).count(),
+            steps_per_s: crate::stats::mean(&speeds),
+            runs,
+        });
+    }
+    let summary = Summary {
+        experiment: f.experiment.name.clone(),
+        budget: budget.to_string(),
+        groups,
+    };
+    fs::write(out.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+    let plots = out.join("plots");
+    fs::create_dir_all(&plots)?;
+    let mut md = format!(
+        "# {} — {} ({})\n\n{}\n\nBudget `{budget}`. A run is *optimal* when its last greedy evaluation succeeds in at least half of its episodes.\n",
+        f.experiment.name, f.experiment.figure, f.experiment.section, f.experiment.description
+    );
+    for (setting, cs) in &curves {
+        let stem = setting.replace('/', "_");
+        md.push_str(&format!("\n## {setting}\n\n"));
+        if let Some((frac, d, grid)) = climbing_landscape(setting) {
+            md.push_str(&format!(
+                "Joint positions with positive reward: {:.2}% ({} of {}).\n\n",
+                100.0 * frac,
+                (frac * (d * d) as f64).round(),
+                d * d
+            ));
+            plot::heatmap_png(
+                &plots.join(format!("{stem}_reward.png")),
+                &format!("Reward, {setting}"),
+                "agent 0 position",
+                "agent 1 position",
+                d,
+                d,
+                &grid,
+            )?;
+        }
+        md.push_str("| algorithm | runs | optimal | final return (mean ± std) | frames/s |\n|---|---|---|---|---|\n");
+        let mut strips = Vec::new();
+        for g in summary.groups.iter().filter(|g| &g.setting == setting) {
+            let finals: Vec<f64> = g.runs.iter().map(|r| r.final_return).collect();
+            let (m, s) = crate::stats::mean_std(&finals);
+            md.push_str(&format!(
+                "| {} | {} | {} | {m:.2} ± {s:.2} | {:.0} |\n",
+                g.algorithm, g.n_runs, g.n_optimal, g.steps_per_s
+            ));
+            strips.push(Strip {
+                label: g.algorithm.clone(),
+                values: finals,
+            });
+        }
+        md.push_str(&format!(
+            "\n![curves](plots/{stem}_eval.png) ![final](plots/{stem}_final.png)\n"
+        ));
+        plot::curves_png(
+            &plots.join(format!("{stem}_eval.png")),
+            &format!("{} — {setting}", f.experiment.figure),
+            "frames",
+            "greedy return",
+            cs,
+        )?;
+        plot::strip_png(
+            &plots.join(format!("{stem}_final.png")),
+            &format!("Final performance — {setting}"),
+            "greedy return (last evaluation)",
+            &strips,
+        )?;
+    }
+    fs::write(out.join("summary.md"), md)?;
+    Ok(summary)
+}
+
+/// Reads the `run.json` of each run of an experiment folder (for reports).
+pub fn run_infos(out: &Path) -> Vec<(PathBuf, RunInfo)> {
+    crate::run::find_runs(&out.join("runs"))
+        .into_iter()
+        .filter_map(|d| crate::run::read_info(&d).ok().map(|i| (d, i)))
+        .collect()
+}

@@ -1,0 +1,461 @@
+//! Run folders: `chorus train` writes the resolved config, seed, commit and machine
+//! (`run.json`), one CSV row per training episode (`episodes.csv`) and per evaluation
+//! (`eval.csv`), atomic checkpoints (`checkpoint.bin`, `model.safetensors`) and, at the end,
+//! `result.json`. A run killed at any moment resumes from its last checkpoint and ends with the
+//! same CSVs as an uninterrupted run: the CSVs are truncated back to their length at that
+//! checkpoint, and everything random continues from the checkpointed generators.
+
+use std::fs::{self, File, OpenOptions};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use chorus_env::Env;
+use chorus_learn::offpolicy::TrainerStateRef;
+use chorus_learn::{EpisodeStats, LearnError, OffPolicyTrainer, TrainerState};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Config, Success};
+
+/// Header of `episodes.csv`.
+pub const EPISODES_HEADER: &str = "step,episode,return_ext,return_int,length,success";
+/// Header of `eval.csv`.
+pub const EVAL_HEADER: &str = "step,return_mean,return_std,success_rate";
+
+/// Bookkeeping stored with each checkpoint.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Meta {
+    version: u32,
+    episodes_csv_len: u64,
+    eval_csv_len: u64,
+    next_eval: u64,
+    next_checkpoint: u64,
+    evals_done: u64,
+}
+
+#[derive(Serialize)]
+struct CheckpointOut<'a> {
+    meta: &'a Meta,
+    trainer: TrainerStateRef<'a>,
+}
+
+#[derive(Deserialize)]
+struct CheckpointIn {
+    meta: Meta,
+    trainer: TrainerState,
+}
+
+const CHECKPOINT_VERSION: u32 = 1;
+
+/// What `run.json` records.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunInfo {
+    /// The resolved config (defaults filled in).
+    pub config: Config,
+    /// Display name of the algorithm (`qmix+jim`, …).
+    pub algorithm: String,
+    /// `ENV/PRESET`.
+    pub setting: String,
+    /// Run seed.
+    pub seed: u64,
+    /// Git commit Chorus was built from.
+    pub commit: String,
+    /// CPU model, cores and OS of the machine.
+    pub machine: String,
+    /// Chorus version.
+    pub version: String,
+}
+
+/// What `result.json` records at the end of a run.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunResult {
+    /// Frames trained.
+    pub frames: u64,
+    /// Frames per second of the whole loop in the last process (start-up excluded).
+    pub steps_per_s: f64,
+    /// Seconds of that process' loop.
+    pub wall_s: f64,
+    /// Updates done by that process.
+    pub updates: u64,
+    /// Seconds spent in updates by that process.
+    pub update_s: f64,
+    /// GEMM GFLOP/s of the updates (analytic flop count / update time).
+    pub update_gflops: f64,
+    /// The last evaluation.
+    pub final_return: f64,
+    /// Success rate of the last evaluation.
+    pub final_success_rate: f64,
+}
+
+/// Options of [`train`].
+#[derive(Clone, Debug, Default)]
+pub struct TrainOptions {
+    /// Show a progress bar (stderr).
+    pub progress: bool,
+    /// Stop after this many frames of this process (tests of resume), then return.
+    pub stop_after: Option<u64>,
+}
+
+/// The machine, as one line.
+pub fn machine() -> String {
+    let cpu = fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string());
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    format!("{cpu}, {cores} cores, {}", std::env::consts::OS)
+}
+
+/// The git commit this binary was built from.
+pub fn commit() -> &'static str {
+    option_env!("CHORUS_COMMIT").unwrap_or("unknown")
+}
+
+/// The `ENV/PRESET` name of a config.
+pub fn setting_of(cfg: &Config) -> Result<String> {
+    let preset = match &cfg.env.preset {
+        Some(p) => p.clone(),
+        None => chorus_zoo::presets(&cfg.env.name)?
+            .first()
+            .map(|p| p.to_string())
+            .unwrap_or_default(),
+    };
+    Ok(format!("{}/{}", cfg.env.name, preset))
+}
+
+/// Builds the config's environment.
+pub fn make_env(cfg: &Config) -> Result<Box<dyn Env>> {
+    let overrides = cfg.env_overrides();
+    chorus_zoo::make_with(&cfg.env.name, cfg.env.preset.as_deref(), overrides.as_ref())
+        .with_context(|| format!("building environment `{}`", cfg.env.name))
+}
+
+/// Seed of evaluation episode `k` of evaluation number `index` (independent of training).
+pub fn eval_seed(run_seed: u64, index: u64, k: usize) -> u64 {
+    let mut s = run_seed ^ 0xe7a1_5eed_0000_0000 ^ (index << 20) ^ k as u64;
+    chorus_rng::splitmix64(&mut s)
+}
+
+/// Greedy evaluation: `(mean, std, success rate)` of `episodes` episodes.
+pub fn evaluate(
+    trainer: &mut OffPolicyTrainer,
+    env: &mut dyn Env,
+    run_seed: u64,
+    index: u64,
+    episodes: usize,
+    success: Success,
+) -> (f64, f64, f64) {
+    let stats: Vec<EpisodeStats> = (0..episodes)
+        .map(|k| trainer.evaluate(env, eval_seed(run_seed, index, k)))
+        .collect();
+    let rets: Vec<f64> = stats.iter().map(|s| s.return_ext).collect();
+    let (m, sd) = crate::stats::mean_std(&rets);
+    let sr = stats.iter().filter(|s| success.judge(s)).count() as f64 / episodes as f64;
+    (m, sd, sr)
+}
+
+struct Csv {
+    w: BufWriter<File>,
+}
+
+impl Csv {
+    fn open(path: &Path, header: &str, truncate_to: Option<u64>) -> Result<Csv> {
+        let f = match truncate_to {
+            None => {
+                let mut f = File::create(path)
+                    .with_context(|| format!("creating {}", path.display()))?;
+                writeln!(f, "{header}")?;
+                f
+            }
+            Some(len) => {
+                let f = OpenOptions::new()
+                    .read(true)
+                    .write(true)
+                    .open(path)
+                    .with_context(|| format!("opening {}", path.display()))?;
+                f.set_len(len)?;
+                let mut f = f;
+                use std::io::Seek;
+                f.seek(std::io::SeekFrom::End(0))?;
+                f
+            }
+        };
+        Ok(Csv {
+            w: BufWriter::new(f),
+        })
+    }
+
+    fn len(&mut self) -> Result<u64> {
+        self.w.flush()?;
+        self.w.get_ref().sync_data()?;
+        Ok(self.w.get_ref().metadata()?.len())
+    }
+}
+
+fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    chorus_nn::io::write_atomic(path, text.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Reads a run folder's `run.json`.
+pub fn read_info(dir: &Path) -> Result<RunInfo> {
+    let p = dir.join("run.json");
+    let text = fs::read_to_string(&p)
+        .with_context(|| format!("{} is not a run folder (no readable run.json)", dir.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
+}
+
+/// Restores the trainer of a run folder from its checkpoint (for `eval`/`render`).
+pub fn load_trainer(dir: &Path) -> Result<(RunInfo, OffPolicyTrainer)> {
+    let info = read_info(dir)?;
+    let env = make_env(&info.config)?;
+    let mut trainer = OffPolicyTrainer::new(env, &info.config.setup())?;
+    let ck = read_checkpoint(dir)?;
+    trainer.restore(ck.trainer)?;
+    Ok((info, trainer))
+}
+
+fn read_checkpoint(dir: &Path) -> Result<CheckpointIn> {
+    let p = dir.join("checkpoint.bin");
+    let bytes = fs::read(&p).with_context(|| format!("reading checkpoint {}", p.display()))?;
+    let ck: CheckpointIn = bincode::deserialize(&bytes)
+        .with_context(|| format!("{} is not a Chorus checkpoint", p.display()))?;
+    if ck.meta.version != CHECKPOINT_VERSION {
+        bail!(
+            "{}: checkpoint version {} (this build reads {CHECKPOINT_VERSION})",
+            p.display(),
+            ck.meta.version
+        );
+    }
+    Ok(ck)
+}
+
+/// Trains `cfg` into `dir` (a new folder, or an existing run when `resume`).
+pub fn train(cfg: Option<Config>, dir: &Path, resume: bool, opts: &TrainOptions) -> Result<RunResult> {
+    let (cfg, info) = if resume {
+        let info = read_info(dir)?;
+        (info.config.clone(), info)
+    } else {
+        let cfg = cfg.context("a config is needed for a new run")?;
+        if dir.join("run.json").exists() {
+            bail!(
+                "{} already holds a run: continue it with `chorus train --resume {}` or choose another --out",
+                dir.display(),
+                dir.display()
+            );
+        }
+        // build everything once before creating the folder, so a bad setting leaves nothing behind
+        OffPolicyTrainer::new(make_env(&cfg)?, &cfg.setup())?;
+        fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let info = RunInfo {
+            algorithm: cfg.algorithm_name(),
+            setting: setting_of(&cfg)?,
+            seed: cfg.run.seed,
+            commit: commit().to_string(),
+            machine: machine(),
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            config: cfg.clone(),
+        };
+        write_json(&dir.join("run.json"), &info)?;
+        (cfg, info)
+    };
+    let success = cfg
+        .success_rule()
+        .map_err(|m| anyhow::anyhow!("run.success: {m}"))?;
+    let env = make_env(&cfg)?;
+    let mut eval_env = make_env(&cfg)?;
+    let setup = cfg.setup();
+    let mut trainer = OffPolicyTrainer::new(env, &setup)?;
+    let ckpt_every = if cfg.run.checkpoint_every == 0 {
+        u64::MAX
+    } else {
+        cfg.run.checkpoint_every
+    };
+    let (mut episodes_csv, mut eval_csv, mut meta) = if resume && dir.join("checkpoint.bin").exists() {
+        let ck = read_checkpoint(dir)?;
+        trainer.restore(ck.trainer)?;
+        let m = ck.meta;
+        (
+            Csv::open(&dir.join("episodes.csv"), EPISODES_HEADER, Some(m.episodes_csv_len))?,
+            Csv::open(&dir.join("eval.csv"), EVAL_HEADER, Some(m.eval_csv_len))?,
+            m,
+        )
+    } else {
+        // a new run, or one killed before its first checkpoint: start from scratch
+        let meta = Meta {
+            version: CHECKPOINT_VERSION,
+            episodes_csv_len: 0,
+            eval_csv_len: 0,
+            next_eval: cfg.run.eval_every,
+            next_checkpoint: ckpt_every,
+            evals_done: 0,
+        };
+        (
+            Csv::open(&dir.join("episodes.csv"), EPISODES_HEADER, None)?,
+            Csv::open(&dir.join("eval.csv"), EVAL_HEADER, None)?,
+            meta,
+        )
+    };
+    tracing::info!(
+        dir = %dir.display(),
+        algorithm = %info.algorithm,
+        setting = %info.setting,
+        seed = cfg.run.seed,
+        frames = cfg.run.frames,
+        from = trainer.frames(),
+        "training"
+    );
+    let total = cfg.run.frames;
+    let bar = if opts.progress {
+        let b = indicatif::ProgressBar::new(total);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:30}] {pos}/{len} frames {per_sec} {msg}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
+        );
+        b.set_position(trainer.frames());
+        b
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let start_frames = trainer.frames();
+    let started = Instant::now();
+    let mut recent: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
+    let mut last_eval = (f64::NAN, 0.0, 0.0);
+    let checkpoint = |trainer: &OffPolicyTrainer,
+                      meta: &mut Meta,
+                      episodes_csv: &mut Csv,
+                      eval_csv: &mut Csv|
+     -> Result<()> {
+        meta.episodes_csv_len = episodes_csv.len()?;
+        meta.eval_csv_len = eval_csv.len()?;
+        let bytes = bincode::serialize(&CheckpointOut {
+            meta,
+            trainer: trainer.state(),
+        })?;
+        chorus_nn::io::write_atomic(&dir.join("checkpoint.bin"), &bytes)?;
+        chorus_nn::io::save(&trainer.learner.params, dir.join("model.safetensors"))?;
+        tracing::info!(frames = trainer.frames(), "checkpoint");
+        Ok(())
+    };
+    while trainer.frames() < total {
+        if let Some(stop) = opts.stop_after {
+            if trainer.frames() - start_frames >= stop {
+                bar.finish_and_clear();
+                bail!("stopped after {stop} frames (stop_after)");
+            }
+        }
+        let st = match trainer.train_episode() {
+            Ok(st) => st,
+            Err(e @ LearnError::NonFinite { .. }) => {
+                bar.finish_and_clear();
+                bail!(
+                    "{e}; the last good checkpoint is kept in {} (resume with `chorus train --resume`)",
+                    dir.display()
+                );
+            }
+            Err(e) => return Err(e.into()),
+        };
+        writeln!(
+            episodes_csv.w,
+            "{},{},{},{},{},{}",
+            st.step,
+            st.episode,
+            st.return_ext,
+            st.return_int,
+            st.length,
+            success.judge(&st) as u8
+        )?;
+        recent.push_back(st.return_ext);
+        if recent.len() > 100 {
+            recent.pop_front();
+        }
+        bar.set_position(trainer.frames());
+        if st.episode % 20 == 0 {
+            let m = recent.iter().sum::<f64>() / recent.len() as f64;
+            bar.set_message(format!("return(100 ep) {m:.2} eps {:.3}", trainer.epsilon()));
+        }
+        let finished = trainer.frames() >= total;
+        if trainer.frames() >= meta.next_eval || finished {
+            last_eval = evaluate(
+                &mut trainer,
+                eval_env.as_mut(),
+                cfg.run.seed,
+                meta.evals_done,
+                cfg.run.eval_episodes,
+                success,
+            );
+            writeln!(
+                eval_csv.w,
+                "{},{},{},{}",
+                trainer.frames(),
+                last_eval.0,
+                last_eval.1,
+                last_eval.2
+            )?;
+            eval_csv.w.flush()?;
+            meta.evals_done += 1;
+            while meta.next_eval <= trainer.frames() {
+                meta.next_eval += cfg.run.eval_every;
+            }
+        }
+        if trainer.frames() >= meta.next_checkpoint || finished {
+            while meta.next_checkpoint <= trainer.frames() {
+                meta.next_checkpoint = meta.next_checkpoint.saturating_add(ckpt_every);
+            }
+            checkpoint(&trainer, &mut meta, &mut episodes_csv, &mut eval_csv)?;
+        }
+    }
+    bar.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    let done_here = trainer.frames() - start_frames;
+    let flops = trainer.update_flops(cfg.novelty()) * trainer.updates_here as f64;
+    let result = RunResult {
+        frames: trainer.frames(),
+        steps_per_s: if wall > 0.0 { done_here as f64 / wall } else { 0.0 },
+        wall_s: wall,
+        updates: trainer.updates_here,
+        update_s: trainer.update_seconds,
+        update_gflops: if trainer.update_seconds > 0.0 {
+            flops / trainer.update_seconds / 1e9
+        } else {
+            0.0
+        },
+        final_return: last_eval.0,
+        final_success_rate: last_eval.2,
+    };
+    if done_here > 0 || !dir.join("result.json").exists() {
+        write_json(&dir.join("result.json"), &result)?;
+    }
+    Ok(result)
+}
+
+/// The run folders below `dir` (any depth), sorted.
+pub fn find_runs(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        if d.join("run.json").is_file() {
+            out.push(d);
+            continue;
+        }
+        if let Ok(rd) = fs::read_dir(&d) {
+            for e in rd.flatten() {
+                if e.path().is_dir() {
+                    stack.push(e.path());
+                }
+            }
+        }
+    }
+    out.sort();
+    out
+}

@@ -1,0 +1,273 @@
+//! Where the intrinsic reward looks (thesis §4.5.2, Fig. 4.2–4.3, seed-code §2.3):
+//!
+//! - **JIM** (eq. 4.8): one module over the *joint* observation `o_t = [o_t^1, …, o_t^N]`,
+//!   its inverse model predicting the joint action; every agent receives the same reward.
+//! - **LIM**: one module per agent on its own observation and action; each agent receives its
+//!   own reward.
+//! - **JIM-LLEC / JIM-EEC** (§4.7.3): JIM with only the life-long or only the episodic factor.
+
+use chorus_rng::Rng;
+use serde::{Deserialize, Serialize};
+
+use super::{Novelty, NoveltyConfig, NoveltyLoss, NoveltyState, RewardKind};
+use crate::error::{invalid, LearnError};
+use crate::replay::{Batch, EpisodeLayout};
+
+/// The intrinsic reward algorithm (`algo.intrinsic`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum IntrinsicAlgo {
+    /// No intrinsic reward.
+    None,
+    /// RND novelty (eq. 4.1), table `[rnd]`.
+    Rnd,
+    /// NovelD with the first-visit gate (eq. 4.2), table `[noveld]`.
+    Noveld,
+    /// The E3B bonus (eq. 4.3), table `[e3b]`.
+    E3b,
+    /// The double-timescale reward of JIM (eq. 4.5), table `[e2s_noveld]`.
+    E2sNoveld,
+}
+
+impl IntrinsicAlgo {
+    /// The config spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            IntrinsicAlgo::None => "none",
+            IntrinsicAlgo::Rnd => "rnd",
+            IntrinsicAlgo::Noveld => "noveld",
+            IntrinsicAlgo::E3b => "e3b",
+            IntrinsicAlgo::E2sNoveld => "e2s-noveld",
+        }
+    }
+}
+
+/// Where it looks (`algo.intrinsic_mode`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum IntrinsicMode {
+    /// One module on the joint observation (JIM).
+    Joint,
+    /// One module per agent (LIM).
+    Local,
+    /// Joint, life-long factor only (JIM-LLEC; `e2s-noveld` only).
+    Llec,
+    /// Joint, episodic factor only (JIM-EEC; `e2s-noveld` only).
+    Eec,
+}
+
+impl IntrinsicMode {
+    /// The config spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            IntrinsicMode::Joint => "joint",
+            IntrinsicMode::Local => "local",
+            IntrinsicMode::Llec => "llec",
+            IntrinsicMode::Eec => "eec",
+        }
+    }
+}
+
+/// The modules of a run and the buffers that feed them.
+pub struct IntrinsicSet {
+    joint: bool,
+    modules: Vec<Novelty>,
+    layout: EpisodeLayout,
+    row: Vec<f32>,
+    onehot: Vec<f32>,
+}
+
+impl IntrinsicSet {
+    /// Builds the modules for `algo` in `mode`, or `None` for `algo = none`.
+    pub fn new(
+        algo: IntrinsicAlgo,
+        mode: IntrinsicMode,
+        cfg: &NoveltyConfig,
+        layout: &EpisodeLayout,
+        rng: &mut Rng,
+    ) -> Result<Option<IntrinsicSet>, LearnError> {
+        let kind = match (algo, mode) {
+            (IntrinsicAlgo::None, _) => return Ok(None),
+            (IntrinsicAlgo::E2sNoveld, IntrinsicMode::Llec) => RewardKind::DoubleTimescale {
+                llec: true,
+                eec: false,
+            },
+            (IntrinsicAlgo::E2sNoveld, IntrinsicMode::Eec) => RewardKind::DoubleTimescale {
+                llec: false,
+                eec: true,
+            },
+            (_, IntrinsicMode::Llec | IntrinsicMode::Eec) => {
+                return Err(invalid(
+                    "algo.intrinsic_mode",
+                    format!(
+                        "`{}` is an ablation of `e2s-noveld`, not of `{}`",
+                        mode.name(),
+                        algo.name()
+                    ),
+                ))
+            }
+            (IntrinsicAlgo::E2sNoveld, _) => RewardKind::DoubleTimescale {
+                llec: true,
+                eec: true,
+            },
+            (IntrinsicAlgo::Rnd, _) => RewardKind::Rnd,
+            (IntrinsicAlgo::Noveld, _) => RewardKind::NovelD {
+                gate: cfg.first_visit_gate,
+            },
+            (IntrinsicAlgo::E3b, _) => RewardKind::E3b,
+        };
+        let joint = mode != IntrinsicMode::Local;
+        let modules = if joint {
+            vec![Novelty::new(
+                kind,
+                cfg,
+                layout.joint_obs(),
+                layout.n_actions.iter().sum(),
+                rng,
+            )?]
+        } else {
+            (0..layout.n_agents)
+                .map(|i| Novelty::new(kind, cfg, layout.obs_dims[i], layout.n_actions[i], rng))
+                .collect::<Result<_, _>>()?
+        };
+        Ok(Some(IntrinsicSet {
+            joint,
+            modules,
+            layout: layout.clone(),
+            row: vec![0.0; layout.joint_obs()],
+            onehot: Vec::new(),
+        }))
+    }
+
+    /// Whether one module reads the joint observation (JIM and its ablations).
+    pub fn is_joint(&self) -> bool {
+        self.joint
+    }
+
+    /// The modules (one for JIM, N for LIM).
+    pub fn modules(&mut self) -> &mut [Novelty] {
+        &mut self.modules
+    }
+
+    fn joint_row(&mut self, obs: &[f32], stride: usize) {
+        let mut k = 0;
+        for i in 0..self.layout.n_agents {
+            let d = self.layout.obs_dims[i];
+            self.row[k..k + d].copy_from_slice(&obs[i * stride..i * stride + d]);
+            k += d;
+        }
+    }
+
+    /// Episode start with the first observations (`[N, stride]`).
+    pub fn reset(&mut self, obs: &[f32], stride: usize) {
+        if self.joint {
+            self.joint_row(obs, stride);
+            self.modules[0].reset(&self.row);
+        } else {
+            for (i, m) in self.modules.iter_mut().enumerate() {
+                m.reset(&obs[i * stride..]);
+            }
+        }
+    }
+
+    /// The intrinsic reward of each agent for the transition into `next_obs`: JIM gives every
+    /// agent the joint reward, LIM each agent its own.
+    pub fn rewards(&mut self, next_obs: &[f32], stride: usize, out: &mut [f32]) {
+        if self.joint {
+            self.joint_row(next_obs, stride);
+            let r = self.modules[0].reward(&self.row);
+            out.fill(r);
+        } else {
+            for (i, m) in self.modules.iter_mut().enumerate() {
+                out[i] = m.reward(&next_obs[i * stride..]);
+            }
+        }
+    }
+
+    /// Trains every module on the replay batch the learner just used; LIM reports the mean
+    /// over agents.
+    pub fn train(&mut self, batch: &Batch) -> Result<NoveltyLoss, LearnError> {
+        let (t, b) = (batch.max_len, batch.size);
+        let n = self.layout.n_agents;
+        if self.joint {
+            let a: usize = self.layout.n_actions.iter().sum();
+            self.onehot.clear();
+            self.onehot.resize(t * b * a, 0.0);
+            for j in 0..t * b {
+                let mut off = 0;
+                for i in 0..n {
+                    self.onehot[j * a + off + batch.actions[i][j] as usize] = 1.0;
+                    off += self.layout.n_actions[i];
+                }
+            }
+            self.modules[0].train(
+                &batch.joint,
+                &batch.obs_mask,
+                &self.onehot,
+                &batch.mask,
+                t,
+                b,
+            )
+        } else {
+            let mut total = NoveltyLoss::default();
+            for i in 0..n {
+                let a = self.layout.n_actions[i];
+                self.onehot.clear();
+                self.onehot.resize(t * b * a, 0.0);
+                for j in 0..t * b {
+                    self.onehot[j * a + batch.actions[i][j] as usize] = 1.0;
+                }
+                let l = self.modules[i].train(
+                    &batch.obs[i],
+                    &batch.obs_mask,
+                    &self.onehot,
+                    &batch.mask,
+                    t,
+                    b,
+                )?;
+                total.rnd += l.rnd / n as f32;
+                total.e3b += l.e3b / n as f32;
+            }
+            Ok(total)
+        }
+    }
+
+    /// States of every module.
+    pub fn state(&self) -> Vec<NoveltyState> {
+        self.modules.iter().map(|m| m.state()).collect()
+    }
+
+    /// Restores states taken from a set built the same way.
+    pub fn restore(&mut self, states: Vec<NoveltyState>) -> Result<(), LearnError> {
+        if states.len() != self.modules.len() {
+            return Err(LearnError::Checkpoint(format!(
+                "{} intrinsic modules in the checkpoint, {} configured",
+                states.len(),
+                self.modules.len()
+            )));
+        }
+        for (m, s) in self.modules.iter_mut().zip(states) {
+            m.restore(s)?;
+        }
+        Ok(())
+    }
+
+    /// GEMM flops of one training step on a `[T, B]` batch (forward + backward), for reports.
+    pub fn train_flops(&self, t: usize, b: usize, cfg: &NoveltyConfig) -> f64 {
+        let mut total = 0.0;
+        for m in &self.modules {
+            let (inp, a, h, e) = (m.input_dim(), m.action_dim(), cfg.hidden, cfg.embed);
+            let rows = ((t + 1) * b) as f64;
+            if m.rnd.is_some() {
+                let macs = (inp * h + cfg.rnd_hidden_layers * h * h + h * e) as f64;
+                total += 2.0 * rows * macs * 4.0; // target + predictor fwd, predictor bwd
+            }
+            if m.e3b.is_some() {
+                let enc = (inp * h + cfg.e3b_hidden_layers * h * h + h * e) as f64;
+                let inv = (2 * e * h + cfg.e3b_hidden_layers * h * h + h * a) as f64;
+                total += 2.0 * (rows * enc + (t * b) as f64 * inv) * 3.0;
+            }
+        }
+        total
+    }
+}

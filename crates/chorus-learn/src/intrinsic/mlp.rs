@@ -1,0 +1,70 @@
+//! The authors' `MLPNetwork` (seed-code §2.2) and its tape-free forward for acting-time
+//! rewards.
+
+use chorus_nn::infer::linear_into;
+use chorus_nn::layers::{Mlp, WeightInit};
+use chorus_nn::{Act, Params};
+use chorus_rng::Rng;
+
+/// `Linear(in,h) → ReLU → [Linear(h,h) → ReLU]×hidden_layers → Linear(h,out)`, orthogonal
+/// init with gain √2 on every layer (output included), zero biases, no output activation.
+pub fn authors_mlp(
+    p: &mut Params,
+    name: &str,
+    inp: usize,
+    hidden: usize,
+    hidden_layers: usize,
+    out: usize,
+    rng: &mut Rng,
+) -> Mlp {
+    let mut sizes = vec![inp];
+    sizes.extend(std::iter::repeat_n(hidden, hidden_layers + 1));
+    sizes.push(out);
+    Mlp::new(
+        p,
+        name,
+        &sizes,
+        Act::Relu,
+        Act::None,
+        WeightInit::Orthogonal(2f32.sqrt()),
+        rng,
+    )
+}
+
+/// Scratch for [`forward_into`]: two ping-pong rows as wide as the widest layer.
+#[derive(Clone, Debug, Default)]
+pub struct MlpScratch {
+    a: Vec<f32>,
+    b: Vec<f32>,
+}
+
+/// Forward of one input row; returns the output row (inside `s`). Allocates nothing after
+/// the first call.
+pub fn forward_into<'s>(p: &Params, mlp: &Mlp, x: &[f32], s: &'s mut MlpScratch) -> &'s [f32] {
+    let width = mlp.layers.iter().map(|l| l.out).max().unwrap_or(0);
+    if s.a.len() < width {
+        s.a.resize(width, 0.0);
+        s.b.resize(width, 0.0);
+    }
+    let n = mlp.layers.len();
+    let mut src_is_a = false;
+    for (k, l) in mlp.layers.iter().enumerate() {
+        let act = if k + 1 == n { mlp.out_act } else { mlp.act };
+        if k == 0 {
+            linear_into(p, l, &x[..l.inp], &mut s.a[..l.out], act);
+            src_is_a = true;
+        } else if src_is_a {
+            linear_into(p, l, &s.a[..l.inp], &mut s.b[..l.out], act);
+            src_is_a = false;
+        } else {
+            linear_into(p, l, &s.b[..l.inp], &mut s.a[..l.out], act);
+            src_is_a = true;
+        }
+    }
+    let out = mlp.layers.last().map_or(0, |l| l.out);
+    if src_is_a {
+        &s.a[..out]
+    } else {
+        &s.b[..out]
+    }
+}

@@ -1,0 +1,16 @@
+//! Learners of Chorus (thesis Chapter 4): episode replay with prioritised sampling, the
+//! value-based learners IQL, VDN and QMIX with recurrent agents, the intrinsic rewards RND,
+//! NovelD, E3B and the double-timescale reward of JIM/LIM, and the off-policy training loop.
+//!
+//! This crate depends on the environment API and the network engine only; it knows nothing of
+//! files, configs on disk or the command line (that is `chorus-exp`).
+
+pub mod error;
+pub mod intrinsic;
+pub mod offpolicy;
+pub mod replay;
+pub mod schedule;
+pub mod value;
+
+pub use error::LearnError;
+pub use offpolicy::{EpisodeStats, OffPolicySetup, OffPolicyTrainer, TrainerState};

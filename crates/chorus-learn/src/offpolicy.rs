@@ -1,0 +1,415 @@
+//! The off-policy training loop of the JIM code (seed-code §2.1, §4): one environment, one step
+//! per frame, whole episodes into replay, one update every `frames_per_update` frames on `B`
+//! sampled episodes once replay holds `B`, intrinsic rewards computed at collection.
+//!
+//! The loop is a plain state machine over episodes, so that everything it holds (networks,
+//! optimisers, replay, generators, counters) can be checkpointed between two episodes and a
+//! resumed run continues exactly where it stopped.
+
+use chorus_env::{Env, EnvSpec};
+use chorus_rng::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{invalid, LearnError};
+use crate::intrinsic::jim::{IntrinsicAlgo, IntrinsicMode, IntrinsicSet};
+use crate::intrinsic::{NoveltyConfig, NoveltyLoss, NoveltyState};
+use crate::replay::{Batch, EpisodeBuf, EpisodeLayout, EpisodeReplay, Sample, Sampling};
+use crate::schedule::LinearSchedule;
+use crate::value::{Mixing, QLearner, QLearnerState, QmixConfig, UpdateStats, ValueConfig};
+
+/// Everything that defines a value-based run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OffPolicySetup {
+    /// IQL, VDN or QMIX.
+    pub mixing: Mixing,
+    /// The `[value]` table.
+    pub value: ValueConfig,
+    /// The `[qmix]` table.
+    pub qmix: QmixConfig,
+    /// The intrinsic reward (`none` for plain QMIX).
+    pub intrinsic: IntrinsicAlgo,
+    /// Joint (JIM), local (LIM), or an ablation.
+    pub intrinsic_mode: IntrinsicMode,
+    /// The intrinsic module's table.
+    pub novelty: NoveltyConfig,
+    /// Weight β of the intrinsic reward: `r = r_ext + β r_int` (thesis §4.4).
+    pub beta: f64,
+    /// Total training frames (for the ε and PER-β schedules).
+    pub frames: u64,
+    /// Run seed.
+    pub seed: u64,
+}
+
+/// One finished training or evaluation episode.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EpisodeStats {
+    /// Frames done when it ended.
+    pub step: u64,
+    /// Its index (training episodes only; 0 for evaluation).
+    pub episode: u64,
+    /// Σ_t team reward.
+    pub return_ext: f64,
+    /// Σ_t mean_i r^int_i (unweighted by β).
+    pub return_int: f64,
+    /// Steps.
+    pub length: usize,
+    /// Largest team reward of a single step.
+    pub max_reward: f32,
+    /// Whether it ended in a terminal state (not by the step limit).
+    pub terminated: bool,
+}
+
+/// Serialisable state of a trainer, taken between episodes.
+#[derive(Serialize)]
+pub struct TrainerStateRef<'a> {
+    learner: QLearnerState,
+    intrinsic: Vec<NoveltyState>,
+    replay: &'a EpisodeReplay,
+    rng: &'a Rng,
+    frames: u64,
+    episodes: u64,
+}
+
+/// Owned form of [`TrainerStateRef`], read back from a checkpoint.
+#[derive(Deserialize)]
+pub struct TrainerState {
+    learner: QLearnerState,
+    intrinsic: Vec<NoveltyState>,
+    replay: EpisodeReplay,
+    rng: Rng,
+    frames: u64,
+    episodes: u64,
+}
+
+/// The loop and everything it owns.
+pub struct OffPolicyTrainer {
+    env: Box<dyn Env>,
+    spec: EnvSpec,
+    layout: EpisodeLayout,
+    /// The learner.
+    pub learner: QLearner,
+    /// The intrinsic modules, if any.
+    pub intrinsic: Option<IntrinsicSet>,
+    replay: EpisodeReplay,
+    rng: Rng,
+    frames: u64,
+    episodes: u64,
+    eps: LinearSchedule,
+    per_beta: LinearSchedule,
+    frames_per_update: usize,
+    batch_size: usize,
+    beta: f32,
+    obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    rewards: Vec<f32>,
+    actions: Vec<usize>,
+    r_int: Vec<f32>,
+    ep: EpisodeBuf,
+    sample: Sample,
+    batch: Batch,
+    /// Statistics of the latest update.
+    pub last_update: Option<UpdateStats>,
+    /// Losses of the latest intrinsic training step.
+    pub last_intrinsic_loss: Option<NoveltyLoss>,
+    /// Wall-clock seconds spent in updates by this process (not checkpointed).
+    pub update_seconds: f64,
+    /// Updates done by this process (not checkpointed).
+    pub updates_here: u64,
+}
+
+impl OffPolicyTrainer {
+    /// Builds learner, modules and replay for `env` (any environment with discrete actions).
+    pub fn new(env: Box<dyn Env>, setup: &OffPolicySetup) -> Result<OffPolicyTrainer, LearnError> {
+        let spec = env.spec().clone();
+        if spec.max_steps == 0 {
+            return Err(invalid(
+                "env",
+                format!("`{}` has no step limit; the episode replay needs one", spec.name),
+            ));
+        }
+        if !(setup.beta.is_finite() && setup.beta >= 0.0) {
+            return Err(invalid("algo.beta", "must be a non-negative number"));
+        }
+        if setup.frames == 0 {
+            return Err(invalid("run.frames", "must be at least 1"));
+        }
+        setup.novelty.validate("intrinsic")?;
+        let layout = EpisodeLayout {
+            n_agents: spec.n_agents,
+            obs_dims: spec.obs_dims.clone(),
+            n_actions: spec.n_actions.clone(),
+            max_len: spec.max_steps,
+        };
+        let mut rng = Rng::new(setup.seed);
+        let mut init_rng = rng.split();
+        let learner = QLearner::new(
+            setup.mixing,
+            &setup.value,
+            &setup.qmix,
+            &layout,
+            &mut init_rng,
+        )?;
+        let intrinsic = IntrinsicSet::new(
+            setup.intrinsic,
+            setup.intrinsic_mode,
+            &setup.novelty,
+            &layout,
+            &mut init_rng,
+        )?;
+        let v = &setup.value;
+        let sampling = if v.prioritized {
+            Sampling::Prioritised {
+                alpha: v.per_alpha,
+                nu: v.per_nu,
+                eps: v.per_eps,
+            }
+        } else {
+            Sampling::Uniform
+        };
+        let replay = EpisodeReplay::new(layout.clone(), v.buffer_size, sampling);
+        let eps_frames = if v.eps_frames == 0 {
+            (setup.frames as f64 * 0.8).round() as u64
+        } else {
+            v.eps_frames
+        };
+        let frames_per_update = if v.frames_per_update == 0 {
+            spec.max_steps
+        } else {
+            v.frames_per_update
+        };
+        let n = spec.n_agents;
+        Ok(OffPolicyTrainer {
+            obs: vec![0.0; spec.obs_len()],
+            next_obs: vec![0.0; spec.obs_len()],
+            rewards: vec![0.0; n],
+            actions: vec![0; n],
+            r_int: vec![0.0; n],
+            ep: EpisodeBuf::new(&layout),
+            sample: Sample::default(),
+            batch: Batch::default(),
+            env,
+            spec,
+            layout,
+            learner,
+            intrinsic,
+            replay,
+            rng,
+            frames: 0,
+            episodes: 0,
+            eps: LinearSchedule {
+                start: v.eps_start,
+                end: v.eps_end,
+                steps: eps_frames,
+            },
+            per_beta: LinearSchedule {
+                start: v.per_beta0,
+                end: 1.0,
+                steps: setup.frames,
+            },
+            frames_per_update,
+            batch_size: v.batch_size,
+            beta: setup.beta as f32,
+            last_update: None,
+            last_intrinsic_loss: None,
+            update_seconds: 0.0,
+            updates_here: 0,
+        })
+    }
+
+    /// Frames (environment steps) done.
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+
+    /// Training episodes done.
+    pub fn episodes(&self) -> u64 {
+        self.episodes
+    }
+
+    /// Episodes in replay.
+    pub fn replay_len(&self) -> usize {
+        self.replay.len()
+    }
+
+    /// The environment's spec.
+    pub fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    /// The episode layout of replay.
+    pub fn layout(&self) -> &EpisodeLayout {
+        &self.layout
+    }
+
+    /// Current exploration rate.
+    pub fn epsilon(&self) -> f64 {
+        self.eps.value(self.frames)
+    }
+
+    /// Frames between updates.
+    pub fn frames_per_update(&self) -> usize {
+        self.frames_per_update
+    }
+
+    fn push_joint(ep: &mut EpisodeBuf, spec: &EnvSpec, obs: &[f32]) {
+        for i in 0..spec.n_agents {
+            let s = i * spec.obs_stride;
+            ep.obs.extend_from_slice(&obs[s..s + spec.obs_dims[i]]);
+        }
+    }
+
+    /// Plays one ε-greedy training episode, storing it and updating on schedule.
+    pub fn train_episode(&mut self) -> Result<EpisodeStats, LearnError> {
+        let seed = self.rng.next_u64();
+        self.env.reset(seed, &mut self.obs);
+        self.learner.begin_episode();
+        let stride = self.spec.obs_stride;
+        if let Some(m) = &mut self.intrinsic {
+            m.reset(&self.obs, stride);
+        }
+        self.ep.clear();
+        Self::push_joint(&mut self.ep, &self.spec, &self.obs);
+        let n = self.spec.n_agents;
+        let mut st = EpisodeStats {
+            max_reward: f32::NEG_INFINITY,
+            ..EpisodeStats::default()
+        };
+        loop {
+            let eps = self.eps.value(self.frames);
+            self.learner
+                .act(&self.obs, stride, eps, &mut self.rng, &mut self.actions);
+            let out = self
+                .env
+                .step(&self.actions, &mut self.next_obs, &mut self.rewards);
+            match &mut self.intrinsic {
+                Some(m) => m.rewards(&self.next_obs, stride, &mut self.r_int),
+                None => self.r_int.fill(0.0),
+            }
+            self.ep.actions.extend(self.actions.iter().map(|&a| a as u32));
+            self.ep.r_ext.extend_from_slice(&self.rewards);
+            self.ep.r_int.extend_from_slice(&self.r_int);
+            self.ep.terminal.push(if out.terminated { 1.0 } else { 0.0 });
+            Self::push_joint(&mut self.ep, &self.spec, &self.next_obs);
+            self.frames += 1;
+            st.return_ext += out.team_reward as f64;
+            st.return_int += self.r_int.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
+            st.max_reward = st.max_reward.max(out.team_reward);
+            st.length += 1;
+            std::mem::swap(&mut self.obs, &mut self.next_obs);
+            let done =
+                out.terminated || out.truncated || self.ep.len() >= self.layout.max_len;
+            if done {
+                st.terminated = out.terminated;
+                self.replay.push(&self.ep);
+                self.episodes += 1;
+            }
+            if self.frames.is_multiple_of(self.frames_per_update as u64)
+                && self.replay.len() >= self.batch_size
+            {
+                self.update()?;
+            }
+            if done {
+                break;
+            }
+        }
+        st.step = self.frames;
+        st.episode = self.episodes;
+        Ok(st)
+    }
+
+    /// One learner update (and one intrinsic-module step) on a fresh replay sample.
+    pub fn update(&mut self) -> Result<UpdateStats, LearnError> {
+        let started = std::time::Instant::now();
+        let beta = self.per_beta.value(self.frames);
+        self.replay
+            .sample(self.batch_size, beta, &mut self.rng, &mut self.sample);
+        self.replay.fill(&self.sample, &mut self.batch);
+        let stats = self.learner.train(&self.batch, self.beta)?;
+        self.replay.update_priorities(
+            &self.sample.slots,
+            &self.learner.abs_td,
+            &self.batch.mask,
+        );
+        if let Some(m) = &mut self.intrinsic {
+            self.last_intrinsic_loss = Some(m.train(&self.batch)?);
+        }
+        self.last_update = Some(stats);
+        self.update_seconds += started.elapsed().as_secs_f64();
+        self.updates_here += 1;
+        Ok(stats)
+    }
+
+    /// One greedy episode (ε = 0, no learning, no intrinsic reward) on `env` from `seed`.
+    /// Uses neither the training environment nor the training generator.
+    pub fn evaluate(&mut self, env: &mut dyn Env, seed: u64) -> EpisodeStats {
+        let spec = env.spec().clone();
+        let mut obs = vec![0.0; spec.obs_len()];
+        let mut rewards = vec![0.0; spec.n_agents];
+        let mut actions = vec![0; spec.n_agents];
+        let mut unused = Rng::new(0);
+        env.reset(seed, &mut obs);
+        self.learner.begin_episode();
+        let mut st = EpisodeStats {
+            max_reward: f32::NEG_INFINITY,
+            step: self.frames,
+            ..EpisodeStats::default()
+        };
+        loop {
+            self.learner
+                .act(&obs, spec.obs_stride, 0.0, &mut unused, &mut actions);
+            let out = env.step(&actions, &mut obs, &mut rewards);
+            st.return_ext += out.team_reward as f64;
+            st.max_reward = st.max_reward.max(out.team_reward);
+            st.length += 1;
+            if out.terminated || out.truncated || st.length >= spec.max_steps {
+                st.terminated = out.terminated;
+                break;
+            }
+        }
+        st
+    }
+
+    /// The state to checkpoint (call between episodes).
+    pub fn state(&self) -> TrainerStateRef<'_> {
+        TrainerStateRef {
+            learner: self.learner.state(),
+            intrinsic: self
+                .intrinsic
+                .as_ref()
+                .map(|m| m.state())
+                .unwrap_or_default(),
+            replay: &self.replay,
+            rng: &self.rng,
+            frames: self.frames,
+            episodes: self.episodes,
+        }
+    }
+
+    /// Restores a checkpointed state of a trainer built from the same setup.
+    pub fn restore(&mut self, s: TrainerState) -> Result<(), LearnError> {
+        if s.replay.layout() != &self.layout || s.replay.capacity() != self.replay.capacity() {
+            return Err(LearnError::Checkpoint("replay layout or capacity differs".into()));
+        }
+        self.learner.restore(s.learner)?;
+        match &mut self.intrinsic {
+            Some(m) => m.restore(s.intrinsic)?,
+            None if s.intrinsic.is_empty() => {}
+            None => return Err(LearnError::Checkpoint("unexpected intrinsic modules".into())),
+        }
+        self.replay = s.replay;
+        self.rng = s.rng;
+        self.frames = s.frames;
+        self.episodes = s.episodes;
+        Ok(())
+    }
+
+    /// GEMM flops of one update (learner and intrinsic modules), for GFLOP/s reports.
+    pub fn update_flops(&self, novelty: &NoveltyConfig) -> f64 {
+        let (t, b) = (self.layout.max_len, self.batch_size);
+        self.learner.update_flops(t, b)
+            + self
+                .intrinsic
+                .as_ref()
+                .map_or(0.0, |m| m.train_flops(t, b, novelty))
+    }
+}

@@ -1,0 +1,260 @@
+//! Intrinsic rewards: E3B's Sherman–Morrison inverse against the explicit inverse, NovelD's
+//! first-visit gate, JIM reading the joint observation (LIM the local one), RND learning.
+
+use chorus_learn::intrinsic::e3b::E3b;
+use chorus_learn::intrinsic::jim::{IntrinsicAlgo, IntrinsicMode, IntrinsicSet};
+use chorus_learn::intrinsic::rnd::Rnd;
+use chorus_learn::intrinsic::{Novelty, NoveltyConfig, RewardKind};
+use chorus_learn::replay::EpisodeLayout;
+use chorus_rng::Rng;
+
+/// Inverse by Gauss–Jordan elimination with partial pivoting (f64).
+fn inverse(m: &[f64], k: usize) -> Vec<f64> {
+    let mut a = m.to_vec();
+    let mut inv = vec![0.0; k * k];
+    for i in 0..k {
+        inv[i * k + i] = 1.0;
+    }
+    for c in 0..k {
+        let p = (c..k)
+            .max_by(|&x, &y| a[x * k + c].abs().total_cmp(&a[y * k + c].abs()))
+            .unwrap();
+        for j in 0..k {
+            a.swap(c * k + j, p * k + j);
+            inv.swap(c * k + j, p * k + j);
+        }
+        let d = a[c * k + c];
+        for j in 0..k {
+            a[c * k + j] /= d;
+            inv[c * k + j] /= d;
+        }
+        for r in 0..k {
+            if r != c {
+                let f = a[r * k + c];
+                for j in 0..k {
+                    a[r * k + j] -= f * a[c * k + j];
+                    inv[r * k + j] -= f * inv[c * k + j];
+                }
+            }
+        }
+    }
+    inv
+}
+
+#[test]
+fn e3b_sherman_morrison_equals_the_explicit_inverse() {
+    let k = 6;
+    let ridge = 0.1;
+    let mut rng = Rng::new(11);
+    let mut e = E3b::new(4, 3, k, 8, 1, 1e-3, ridge, &mut rng).unwrap();
+    let mut c = vec![0.0f64; k * k];
+    for i in 0..k {
+        c[i * k + i] = ridge;
+    }
+    for step in 0..20 {
+        let psi: Vec<f32> = (0..k).map(|_| rng.normal_f32(0.0, 1.0)).collect();
+        // b = ψᵀ C⁻¹ ψ with C before this state (eq. 4.3–4.4)
+        let cinv = inverse(&c, k);
+        let expect: f64 = (0..k)
+            .map(|i| (0..k).map(|j| psi[i] as f64 * cinv[i * k + j] * psi[j] as f64).sum::<f64>())
+            .sum();
+        let b = e.bonus_of_embedding(&psi);
+        assert!(
+            ((b as f64) - expect).abs() <= 1e-5 * (1.0 + expect.abs()),
+            "step {step}: {b} vs {expect}"
+        );
+        for i in 0..k {
+            for j in 0..k {
+                c[i * k + j] += psi[i] as f64 * psi[j] as f64;
+            }
+        }
+        let explicit = inverse(&c, k);
+        for (x, y) in e.inverse_covariance().iter().zip(&explicit) {
+            assert!((x - y).abs() <= 1e-6 * (1.0 + y.abs()), "step {step}: {x} vs {y}");
+        }
+    }
+    // reset goes back to I/λ
+    e.reset();
+    for i in 0..k {
+        for j in 0..k {
+            let want = if i == j { 1.0 / ridge } else { 0.0 };
+            assert_eq!(e.inverse_covariance()[i * k + j], want);
+        }
+    }
+}
+
+#[test]
+fn e3b_bonus_shrinks_on_revisits() {
+    let mut rng = Rng::new(2);
+    let mut e = E3b::new(4, 3, 8, 16, 1, 1e-3, 0.1, &mut rng).unwrap();
+    e.reset();
+    let x = [0.3, -0.2, 0.9, 0.1];
+    let first = e.bonus(&x);
+    let second = e.bonus(&x);
+    assert!(first > 0.0 && second < first / 2.0, "{first} {second}");
+}
+
+fn onehot(k: usize, d: usize) -> Vec<f32> {
+    let mut v = vec![0.0; d];
+    v[k] = 1.0;
+    v
+}
+
+#[test]
+fn noveld_first_visit_gate() {
+    let cfg = NoveltyConfig::default();
+    let mut rng = Rng::new(4);
+    let mut gated = Novelty::new(RewardKind::NovelD { gate: true }, &cfg, 5, 3, &mut rng).unwrap();
+    let mut rng = Rng::new(4);
+    let mut open = Novelty::new(RewardKind::NovelD { gate: false }, &cfg, 5, 3, &mut rng).unwrap();
+    // same networks: identical rewards on first visits, zero on revisits only when gated
+    let path = [0, 1, 2, 1, 0, 3, 3];
+    gated.reset(&onehot(path[0], 5));
+    open.reset(&onehot(path[0], 5));
+    let mut seen = vec![path[0]];
+    let mut any_positive = false;
+    for &s in &path[1..] {
+        let x = onehot(s, 5);
+        let g = gated.reward(&x);
+        let o = open.reward(&x);
+        if seen.contains(&s) {
+            assert_eq!(g, 0.0, "revisit of {s} was rewarded");
+        } else {
+            assert_eq!(g, o, "first visit of {s}");
+            any_positive |= g > 0.0;
+            seen.push(s);
+        }
+        assert!(o >= 0.0);
+    }
+    assert!(any_positive, "no first visit was rewarded");
+    // a new episode forgets the visits
+    gated.reset(&onehot(0, 5));
+    let _ = gated.reward(&onehot(4, 5));
+    let again = gated.reward(&onehot(1, 5));
+    let mut rng = Rng::new(4);
+    let mut fresh = Novelty::new(RewardKind::NovelD { gate: true }, &cfg, 5, 3, &mut rng).unwrap();
+    fresh.reset(&onehot(0, 5));
+    let _ = fresh.reward(&onehot(4, 5));
+    assert_eq!(again, fresh.reward(&onehot(1, 5)));
+}
+
+#[test]
+fn double_timescale_reward_is_llec_times_eec() {
+    let cfg = NoveltyConfig {
+        hidden: 16,
+        embed: 8,
+        ..NoveltyConfig::default()
+    };
+    let xs: Vec<Vec<f32>> = (0..8).map(|k| onehot((k * 3) % 4, 4)).collect();
+    let module = |kind| {
+        let mut rng = Rng::new(9);
+        let mut m = Novelty::new(kind, &cfg, 4, 3, &mut rng).unwrap();
+        m.reset(&xs[0]);
+        xs[1..].iter().map(|x| m.reward(x)).collect::<Vec<f32>>()
+    };
+    let full = module(RewardKind::DoubleTimescale { llec: true, eec: true });
+    let llec = module(RewardKind::DoubleTimescale { llec: true, eec: false });
+    // The same networks by hand: a module builds its RND, then its E3B, from one generator.
+    let mut rng = Rng::new(9);
+    let mut rnd = Rnd::new(4, 8, 16, cfg.rnd_hidden_layers, cfg.lr, &mut rng).unwrap();
+    let mut e3b = E3b::new(4, 3, 8, 16, cfg.e3b_hidden_layers, cfg.lr, cfg.ridge, &mut rng).unwrap();
+    let mut last = rnd.novelty(&xs[0]);
+    e3b.reset();
+    e3b.bonus(&xs[0]);
+    let mut nonzero = 0;
+    for (t, x) in xs[1..].iter().enumerate() {
+        let nov = rnd.novelty(x);
+        let n_llec = (nov - 0.5 * last).max(0.0); // eq. 4.6
+        last = nov;
+        let n_eec = (2.0 * e3b.bonus(x)).sqrt(); // eq. 4.7
+        assert!((full[t] - n_llec * n_eec).abs() <= 1e-6 * (1.0 + full[t].abs()), "step {t}"); // eq. 4.5
+        assert_eq!(llec[t], n_llec, "step {t}: JIM-LLEC is N_LLEC alone");
+        nonzero += (full[t] > 0.0) as usize;
+    }
+    assert!(nonzero > 0, "every reward was zero");
+    // JIM-EEC builds only the E3B part, from the start of the generator
+    let eec = module(RewardKind::DoubleTimescale { llec: false, eec: true });
+    let mut rng = Rng::new(9);
+    let mut e = E3b::new(4, 3, 8, 16, cfg.e3b_hidden_layers, cfg.lr, cfg.ridge, &mut rng).unwrap();
+    e.reset();
+    e.bonus(&xs[0]);
+    for (t, x) in xs[1..].iter().enumerate() {
+        assert_eq!(eec[t], (2.0 * e.bonus(x)).sqrt(), "step {t}: JIM-EEC is sqrt(2b)");
+    }
+}
+
+#[test]
+fn jim_reads_the_joint_observation_and_lim_the_local_one() {
+    let layout = EpisodeLayout {
+        n_agents: 2,
+        obs_dims: vec![3, 3],
+        n_actions: vec![3, 3],
+        max_len: 5,
+    };
+    let cfg = NoveltyConfig {
+        hidden: 16,
+        embed: 8,
+        ..NoveltyConfig::default()
+    };
+    let mut rng = Rng::new(1);
+    let mut jim = IntrinsicSet::new(IntrinsicAlgo::E2sNoveld, IntrinsicMode::Joint, &cfg, &layout, &mut rng)
+        .unwrap()
+        .unwrap();
+    assert!(jim.is_joint());
+    assert_eq!(jim.modules().len(), 1);
+    assert_eq!(jim.modules()[0].input_dim(), 6);
+    assert_eq!(jim.modules()[0].action_dim(), 6);
+    let mut rng = Rng::new(1);
+    let mut lim = IntrinsicSet::new(IntrinsicAlgo::E2sNoveld, IntrinsicMode::Local, &cfg, &layout, &mut rng)
+        .unwrap()
+        .unwrap();
+    assert_eq!(lim.modules().len(), 2);
+    assert_eq!(lim.modules()[1].input_dim(), 3);
+    let obs0 = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    // two next observations that differ only in agent 1's part
+    let next_a = [0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+    let next_b = [0.0, 1.0, 0.0, 1.0, 0.0, 0.0];
+    let mut ra = [0.0; 2];
+    let mut rb = [0.0; 2];
+    jim.reset(&obs0, 3);
+    jim.rewards(&next_a, 3, &mut ra);
+    jim.reset(&obs0, 3);
+    jim.rewards(&next_b, 3, &mut rb);
+    assert_eq!(ra[0], ra[1], "JIM gives every agent the same reward");
+    assert_ne!(ra[0], rb[0], "JIM's reward must depend on agent 1's observation");
+    lim.reset(&obs0, 3);
+    lim.rewards(&next_a, 3, &mut ra);
+    lim.reset(&obs0, 3);
+    lim.rewards(&next_b, 3, &mut rb);
+    assert_eq!(ra[0], rb[0], "LIM agent 0 must not see agent 1");
+    assert_ne!(ra[1], rb[1]);
+}
+
+#[test]
+fn rnd_prediction_error_falls_on_trained_states() {
+    let mut rng = Rng::new(5);
+    let mut rnd = Rnd::new(4, 8, 32, 3, 1e-3, &mut rng).unwrap();
+    let xs: Vec<f32> = (0..16 * 4).map(|_| rng.normal_f32(0.0, 1.0)).collect();
+    let mask = vec![1.0; 16];
+    let before = rnd.novelty(&xs[..4]);
+    let first = rnd.train(&xs, &mask).unwrap();
+    let mut last = first;
+    for _ in 0..300 {
+        last = rnd.train(&xs, &mask).unwrap();
+    }
+    let after = rnd.novelty(&xs[..4]);
+    assert!(last < 0.2 * first, "loss {first} -> {last}");
+    assert!(after < before, "novelty {before} -> {after}");
+    // masked rows do not count: garbage in a masked row leaves the loss unchanged
+    let mut junk = xs.clone();
+    for v in &mut junk[15 * 4..] {
+        *v = 1e3;
+    }
+    let mut m2 = mask.clone();
+    m2[15] = 0.0;
+    let mut rng = Rng::new(5);
+    let mut a = Rnd::new(4, 8, 32, 3, 1e-3, &mut rng).unwrap();
+    let mut rng = Rng::new(5);
+    let mut b = Rnd::new(4, 8, 32, 3, 1e-3, &mut rng).unwrap();
+    assert_eq!(a.train(&xs, &m2).unwrap(), b.train(&junk, &m2).unwrap());
+}

@@ -1,0 +1,481 @@
+//! Reverse-mode differentiation over a tape of coarse, fused ops.
+//!
+//! A [`Tape`] records one forward pass: every op writes its output into a bump arena (one
+//! `Vec<f32>`), appends a small `Copy` record of its inputs, and returns a [`Var`] handle.
+//! [`Tape::backward`] walks the records in reverse and accumulates gradients into a second arena
+//! laid out like the first, then adds the gradients of parameter leaves into
+//! [`Params::grad`]. [`Tape::reset`] rewinds both arenas without freeing them, so a training
+//! loop that records the same graph every iteration allocates nothing after its first one.
+//!
+//! Ops are deliberately coarse: a linear layer is one GEMM plus bias and activation, a whole GRU
+//! unroll is one op with its own BPTT (big input/weight GEMMs over all time steps at once, only
+//! the `h · W_hhᵀ` product inside the time loop), layer norm, softmax/log-softmax, NLL,
+//! Gumbel-softmax and entropy are single fused passes. Composite models (the QMIX mixer, the
+//! language model of thesis Fig. B.2, PPO losses) are written as ordinary forward code over these
+//! ops and get their backward for free.
+//!
+//! Gradients flow only where needed: a node "requires grad" iff some input does (parameter
+//! leaves do, inputs and [`Tape::detach`]ed values do not), so a target network run on the same
+//! tape from [`Tape::constant_param`] leaves costs a forward pass only.
+//!
+//! Differences from PyTorch, on purpose:
+//! - [`Tape::nll`] / [`Tape::cross_entropy`] return 0 (not NaN) when every target is ignored,
+//!   so an all-padding language batch cannot poison the parameters;
+//! - [`Tape::gumbel_softmax`] draws its noise from the caller's [`Rng`](chorus_rng::Rng)
+//!   (reproducible from the experiment seed), not from torch's global generator;
+//! - activations use the fast approximations of [`crate::math`] (within 1e-6 relative of libm),
+//!   so values agree with PyTorch to float rounding, not bit for bit (the fixtures in
+//!   `tests/torch_fixtures.rs` check 2e-6 on values, 2e-5 on gradients).
+//!
+//! Conventions: shapes are row-major with up to four dims; "rows" means all dims but the last.
+//! [`Tape::reshape`], [`Tape::rows`] (first-axis slices) and [`Tape::detach`] are zero-copy
+//! views sharing their source's buffers.
+//!
+//! Layout: this module holds [`Tape`], [`Var`], [`Ids`], [`Shape`], the op records, the arena
+//! bookkeeping and the backward dispatch; each op family (its forward methods, its backward and
+//! its kernels) lives in a submodule: `leaf`, `shape` (views, concat, slices, gathers), `linalg`,
+//! `elementwise`, `reduce`, `softmax`, `loss`, `gumbel`, `norm`, `mixer` (QMIX) and `rnn` (GRU).
+
+mod elementwise;
+mod gumbel;
+mod leaf;
+mod linalg;
+mod loss;
+mod mixer;
+mod norm;
+mod reduce;
+mod rnn;
+mod shape;
+mod softmax;
+
+use crate::blas::axpy1;
+use crate::math::Act;
+use crate::params::Params;
+use rnn::GruRec;
+
+/// Elementwise passes longer than this are split over both cores (a few hundred µs of work:
+/// shorter passes cost less than a fork on a busy machine).
+const PAR_ELEMS: usize = 1 << 20;
+
+/// Handle to a value recorded on a [`Tape`] (valid until the next [`Tape::reset`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Var(u32);
+
+/// Handle to a list of integer ids (tokens, actions, targets) stored on a [`Tape`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Ids {
+    start: u32,
+    len: u32,
+}
+
+impl Ids {
+    /// Number of ids.
+    pub fn len(&self) -> usize {
+        self.len as usize
+    }
+    /// Whether the list is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+/// Row-major shape with at most four dimensions (stored inline: recording never allocates).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shape {
+    d: [usize; 4],
+    n: u8,
+}
+
+impl Shape {
+    /// A shape from its dims (1 to 4 of them).
+    pub fn new(dims: &[usize]) -> Shape {
+        assert!(
+            !dims.is_empty() && dims.len() <= 4,
+            "shape {dims:?}: 1 to 4 dims"
+        );
+        let mut d = [1; 4];
+        d[..dims.len()].copy_from_slice(dims);
+        Shape {
+            d,
+            n: dims.len() as u8,
+        }
+    }
+    /// The dims.
+    pub fn dims(&self) -> &[usize] {
+        &self.d[..self.n as usize]
+    }
+    /// Number of elements.
+    pub fn numel(&self) -> usize {
+        self.dims().iter().product()
+    }
+    /// Size of the last dim.
+    pub fn last(&self) -> usize {
+        self.d[self.n as usize - 1]
+    }
+    /// Product of all dims but the last.
+    pub fn rows(&self) -> usize {
+        let l = self.last();
+        self.numel().checked_div(l).unwrap_or(0)
+    }
+    /// Same shape with the last dim replaced.
+    pub fn with_last(&self, l: usize) -> Shape {
+        let mut s = *self;
+        s.d[s.n as usize - 1] = l;
+        s
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Node {
+    off: usize,
+    len: usize,
+    shape: Shape,
+    req: bool,
+}
+
+/// Elementwise unary functions.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Un {
+    Act(Act),
+    Softplus,
+    Abs,
+    Exp,
+    Log,
+    Square,
+    Affine(f32, f32),
+    Clamp(f32, f32),
+}
+
+/// Elementwise binary functions (`b` of the same shape, one value per row, or one scalar).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Bin {
+    Add,
+    Sub,
+    Mul,
+    Min,
+    Max,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Bcast {
+    Same,
+    PerRow,
+    Scalar,
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Op {
+    Leaf {
+        param: Option<usize>,
+    },
+    View,
+    Linear {
+        x: Var,
+        w: Var,
+        b: Option<Var>,
+        act: Act,
+    },
+    MatMul {
+        a: Var,
+        b: Var,
+        ta: bool,
+        tb: bool,
+        m: usize,
+        n: usize,
+        k: usize,
+    },
+    Bmm {
+        a: Var,
+        b: Var,
+        g: usize,
+        m: usize,
+        n: usize,
+        k: usize,
+    },
+    Unary {
+        x: Var,
+        f: Un,
+    },
+    Binary {
+        a: Var,
+        b: Var,
+        f: Bin,
+        bc: Bcast,
+    },
+    Concat {
+        start: usize,
+        count: usize,
+    },
+    SliceLast {
+        x: Var,
+        start: usize,
+    },
+    Sum {
+        x: Var,
+        mean: bool,
+    },
+    SumLast {
+        x: Var,
+    },
+    Softmax {
+        x: Var,
+        log: bool,
+    },
+    Nll {
+        logp: Var,
+        ids: Ids,
+        ignore: Option<u32>,
+        count: usize,
+    },
+    Gather {
+        x: Var,
+        ids: Ids,
+    },
+    GatherRows {
+        x: Var,
+        ids: Ids,
+    },
+    Gumbel {
+        logits: Var,
+        tau: Option<Var>,
+        tau_c: f32,
+        soft: usize,
+    },
+    Normalize {
+        x: Var,
+        norms: usize,
+    },
+    LayerNorm {
+        x: Var,
+        w: Var,
+        b: Var,
+        stats: usize,
+    },
+    Entropy {
+        x: Var,
+        probs: usize,
+    },
+    Huber {
+        a: Var,
+        b: Var,
+        delta: f32,
+    },
+    Mse {
+        a: Var,
+        b: Var,
+    },
+    QmixMix {
+        q: Var,
+        hyp: Var,
+        b2: Var,
+        n: usize,
+        e: usize,
+        hid: usize,
+    },
+    MaskedMean {
+        x: Var,
+        m: Var,
+        total: f32,
+    },
+    Gru(GruRec),
+}
+
+/// A recorded forward pass with its arenas (see the module docs).
+#[derive(Default)]
+pub struct Tape {
+    vals: Vec<f32>,
+    grads: Vec<f32>,
+    top: usize,
+    nodes: Vec<Node>,
+    ops: Vec<Op>,
+    ints: Vec<u32>,
+    vars: Vec<Var>,
+    scratch: Vec<f32>,
+    scratch2: Vec<f32>,
+    /// `W_hh` packed for [`gemm_nt_packed`](crate::blas::gemm_nt_packed) once per GRU unroll
+    /// (forward or backward), so the per-step recurrent products skip packing and allocate
+    /// nothing.
+    packed: Vec<f32>,
+    frozen: bool,
+}
+
+impl Tape {
+    /// An empty tape; arenas grow on first use and are then reused.
+    pub fn new() -> Tape {
+        Tape::default()
+    }
+
+    /// Forgets the recorded graph, keeping every buffer for the next pass.
+    pub fn reset(&mut self) {
+        self.top = 0;
+        self.nodes.clear();
+        self.ops.clear();
+        self.ints.clear();
+        self.vars.clear();
+        self.frozen = false;
+    }
+
+    /// Floats currently reserved by the value arena (for allocation tests and sizing).
+    pub fn arena_capacity(&self) -> usize {
+        self.vals.capacity()
+    }
+
+    // ---------------------------------------------------------------- bookkeeping
+
+    fn raw(&mut self, len: usize) -> usize {
+        let off = self.top;
+        // Keep every buffer 16-float aligned so GEMM rows start on cache lines.
+        self.top += len.div_ceil(16) * 16;
+        if self.top > self.vals.len() {
+            self.vals.resize(self.top, 0.0);
+        }
+        off
+    }
+
+    fn push(&mut self, shape: Shape, req: bool, op: Op) -> Var {
+        let len = shape.numel();
+        let off = self.raw(len);
+        self.push_at(off, shape, req, op)
+    }
+
+    fn push_at(&mut self, off: usize, shape: Shape, req: bool, op: Op) -> Var {
+        let len = shape.numel();
+        self.nodes.push(Node {
+            off,
+            len,
+            shape,
+            req,
+        });
+        self.ops.push(op);
+        Var(self.nodes.len() as u32 - 1)
+    }
+
+    fn node(&self, v: Var) -> Node {
+        self.nodes[v.0 as usize]
+    }
+
+    /// Shape of a value.
+    pub fn shape(&self, v: Var) -> Shape {
+        self.node(v).shape
+    }
+
+    /// Whether gradients flow into `v`.
+    pub fn requires_grad(&self, v: Var) -> bool {
+        self.node(v).req
+    }
+
+    /// The value of `v`.
+    pub fn value(&self, v: Var) -> &[f32] {
+        let n = self.node(v);
+        &self.vals[n.off..n.off + n.len]
+    }
+
+    /// The gradient of the last [`Tape::backward`] with respect to `v` (zeros if none flowed).
+    pub fn grad(&self, v: Var) -> &[f32] {
+        let n = self.node(v);
+        if !n.req || self.grads.len() < n.off + n.len {
+            return &[];
+        }
+        &self.grads[n.off..n.off + n.len]
+    }
+
+    /// The ids behind a handle.
+    pub fn ids_slice(&self, ids: Ids) -> &[u32] {
+        &self.ints[ids.start as usize..(ids.start + ids.len) as usize]
+    }
+
+    /// Mutable access to the output buffer of `out` and read access to everything before it.
+    fn split(&mut self, out: Var) -> (&[f32], &mut [f32]) {
+        let n = self.nodes[out.0 as usize];
+        let (lo, hi) = self.vals.split_at_mut(n.off);
+        (lo, &mut hi[..n.len])
+    }
+
+    fn r(&self, v: Var) -> std::ops::Range<usize> {
+        let n = self.node(v);
+        n.off..n.off + n.len
+    }
+
+    // ---------------------------------------------------------------- backward
+
+    /// Back-propagates from the scalar `loss` (gradient 1) and adds parameter gradients into
+    /// `params.grad` (accumulating: call [`Params::zero_grad`] between updates).
+    pub fn backward(&mut self, loss: Var, params: &mut Params) {
+        assert_eq!(
+            self.node(loss).len,
+            1,
+            "backward: the loss must be a scalar"
+        );
+        self.backward_seed(loss, &[1.0], params);
+    }
+
+    /// Back-propagates from `out` with the given output gradient (the gradient of
+    /// `Σ out ⊙ seed`).
+    pub fn backward_seed(&mut self, out: Var, seed: &[f32], params: &mut Params) {
+        let no = self.node(out);
+        assert_eq!(no.len, seed.len(), "backward_seed: seed size");
+        if self.grads.len() < self.vals.len() {
+            self.grads.resize(self.vals.len(), 0.0);
+        }
+        for n in &self.nodes {
+            if n.req {
+                self.grads[n.off..n.off + n.len].fill(0.0);
+            }
+        }
+        if !no.req {
+            return;
+        }
+        self.grads[no.off..no.off + no.len].copy_from_slice(seed);
+        for idx in (0..=out.0 as usize).rev() {
+            if !self.nodes[idx].req {
+                continue;
+            }
+            let op = self.ops[idx];
+            self.backward_op(Var(idx as u32), op, params);
+        }
+    }
+
+    /// `(grad of input, grad of output)` for accumulation: inputs live below outputs.
+    fn gio(&mut self, inp: Var, out: Var) -> (&mut [f32], &[f32]) {
+        let (ni, no) = (self.node(inp), self.node(out));
+        let (lo, hi) = self.grads.split_at_mut(no.off);
+        (&mut lo[ni.off..ni.off + ni.len], &hi[..no.len])
+    }
+
+    fn req(&self, v: Var) -> bool {
+        self.node(v).req
+    }
+
+    /// Backward of one recorded op: leaves and views here, every other op in its family's file.
+    fn backward_op(&mut self, y: Var, op: Op, params: &mut Params) {
+        let ny = self.node(y);
+        match op {
+            Op::Leaf { param } => {
+                if let Some(off) = param {
+                    axpy1(
+                        &mut params.grad[off..off + ny.len],
+                        &self.grads[ny.off..ny.off + ny.len],
+                    );
+                }
+            }
+            Op::View => {}
+            Op::Linear { .. } | Op::MatMul { .. } | Op::Bmm { .. } => self.linalg_backward(y, op),
+            Op::Unary { .. } | Op::Binary { .. } => self.elementwise_backward(y, op),
+            Op::Concat { .. }
+            | Op::SliceLast { .. }
+            | Op::GatherRows { .. }
+            | Op::Gather { .. } => self.shape_backward(y, op),
+            Op::Sum { .. } | Op::SumLast { .. } | Op::MaskedMean { .. } => {
+                self.reduce_backward(y, op)
+            }
+            Op::Softmax { .. } => self.softmax_backward(y, op),
+            Op::Nll { .. } | Op::Entropy { .. } | Op::Huber { .. } | Op::Mse { .. } => {
+                self.loss_backward(y, op)
+            }
+            Op::Gumbel { .. } => self.gumbel_backward(y, op),
+            Op::Normalize { .. } | Op::LayerNorm { .. } => self.norm_backward(y, op),
+            Op::QmixMix { .. } => self.mixer_backward(y, op),
+            Op::Gru(rec) => self.gru_backward(y, rec),
+        }
+    }
+}
