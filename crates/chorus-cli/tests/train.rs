@@ -84,24 +84,51 @@ fn bad_configs_name_the_key_and_the_file() {
     let d = scratch("bad");
     let cfg = repo_config("climbing.toml");
     let typo = d.join("typo.toml");
-    std::fs::write(&typo, "[env]\nname = \"climbing_grid\"\n[value]\nlrr = 1e-3\n").unwrap();
-    let e = fails(&["train", typo.to_str().unwrap(), "--out", d.join("r").to_str().unwrap()]);
+    std::fs::write(
+        &typo,
+        "[env]\nname = \"climbing_grid\"\n[value]\nlrr = 1e-3\n",
+    )
+    .unwrap();
+    let e = fails(&[
+        "train",
+        typo.to_str().unwrap(),
+        "--out",
+        d.join("r").to_str().unwrap(),
+    ]);
     assert!(e.contains("lrr") && e.contains("typo.toml"), "{e}");
     let table = d.join("table.toml");
-    std::fs::write(&table, "[env]\nname = \"climbing_grid\"\n[valu]\nlr = 1e-3\n").unwrap();
+    std::fs::write(
+        &table,
+        "[env]\nname = \"climbing_grid\"\n[valu]\nlr = 1e-3\n",
+    )
+    .unwrap();
     let e = fails(&["train", table.to_str().unwrap()]);
     assert!(e.contains("valu") && e.contains("table.toml"), "{e}");
     let ty = d.join("type.toml");
-    std::fs::write(&ty, "[env]\nname = \"climbing_grid\"\n[run]\nframes = \"many\"\n").unwrap();
+    std::fs::write(
+        &ty,
+        "[env]\nname = \"climbing_grid\"\n[run]\nframes = \"many\"\n",
+    )
+    .unwrap();
     let e = fails(&["train", ty.to_str().unwrap()]);
     assert!(e.contains("type.toml") && e.contains("frames"), "{e}");
     let e = fails(&["train", &cfg, "--set", "algo.name=qmox"]);
     assert!(e.contains("qmox") && e.contains("algo.name"), "{e}");
     let e = fails(&["train", &cfg, "--set", "value.hiddn=3"]);
-    assert!(e.contains("hiddn") && e.contains("--set value.hiddn"), "{e}");
+    assert!(
+        e.contains("hiddn") && e.contains("--set value.hiddn"),
+        "{e}"
+    );
     let e = fails(&["train", &cfg, "--set", "noequals"]);
     assert!(e.contains("noequals"), "{e}");
-    let e = fails(&["train", &cfg, "--set", "algo.intrinsic=rnd", "--set", "algo.intrinsic_mode=eec"]);
+    let e = fails(&[
+        "train",
+        &cfg,
+        "--set",
+        "algo.intrinsic=rnd",
+        "--set",
+        "algo.intrinsic_mode=eec",
+    ]);
     assert!(e.contains("algo.intrinsic_mode"), "{e}");
     let e = fails(&["train", &cfg, "--set", "value.gamma=2"]);
     assert!(e.contains("value.gamma"), "{e}");
@@ -119,7 +146,12 @@ fn bad_configs_name_the_key_and_the_file() {
 fn resume_after_kill_gives_identical_csvs() {
     let d = scratch("kill");
     let cfg = repo_config("climbing.toml");
-    let frames = ["--set", "run.frames=12000", "--set", "run.checkpoint_every=1600"];
+    let frames = [
+        "--set",
+        "run.frames=12000",
+        "--set",
+        "run.checkpoint_every=1600",
+    ];
     let full = d.join("full");
     ok(&train_args(&cfg, full.to_str().unwrap(), &frames));
     // the same run, killed with SIGKILL soon after its first checkpoint
@@ -132,7 +164,10 @@ fn resume_after_kill_gives_identical_csvs() {
         .unwrap();
     let t0 = Instant::now();
     while !killed.join("checkpoint.bin").exists() {
-        assert!(t0.elapsed() < Duration::from_secs(120), "no checkpoint appeared");
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no checkpoint appeared"
+        );
         std::thread::sleep(Duration::from_millis(5));
     }
     std::thread::sleep(Duration::from_millis(150));
@@ -153,7 +188,12 @@ fn resume_after_kill_gives_identical_csvs() {
     let line = ok(&["eval", killed.to_str().unwrap(), "--episodes", "5"]);
     assert!(line.contains("5 greedy episodes"), "{line}");
     let gif = d.join("ep.gif");
-    ok(&["render", killed.to_str().unwrap(), "--out", gif.to_str().unwrap()]);
+    ok(&[
+        "render",
+        killed.to_str().unwrap(),
+        "--out",
+        gif.to_str().unwrap(),
+    ]);
     assert!(read_bytes(&gif).starts_with(b"GIF8"));
     // an existing run folder is not overwritten
     let e = fails(&train_args(&cfg, full.to_str().unwrap(), &frames));
@@ -178,7 +218,10 @@ fn stopped_run_resumes_to_the_same_csvs_and_run_json_is_complete() {
     ];
     let a = d.join("a");
     let out = ok(&train_args(&cfg, a.to_str().unwrap(), &frames));
-    assert!(out.lines().last().unwrap().starts_with("steps_per_s "), "{out}");
+    assert!(
+        out.lines().last().unwrap().starts_with("steps_per_s "),
+        "{out}"
+    );
     let b = d.join("b");
     let o = Command::new(env!("CARGO_BIN_EXE_chorus"))
         .args(train_args(&cfg, b.to_str().unwrap(), &frames))
@@ -191,10 +234,16 @@ fn stopped_run_resumes_to_the_same_csvs_and_run_json_is_complete() {
         assert_eq!(read(&a.join(f)), read(&b.join(f)), "{f}");
     }
     let eps = read(&a.join("episodes.csv"));
-    assert_eq!(eps.lines().next().unwrap(), "step,episode,return_ext,return_int,length,success");
+    assert_eq!(
+        eps.lines().next().unwrap(),
+        "step,episode,return_ext,return_int,length,success"
+    );
     assert_eq!(eps.lines().count(), 1 + 4000 / 40);
     let ev = read(&a.join("eval.csv"));
-    assert_eq!(ev.lines().next().unwrap(), "step,return_mean,return_std,success_rate");
+    assert_eq!(
+        ev.lines().next().unwrap(),
+        "step,return_mean,return_std,success_rate"
+    );
     assert_eq!(ev.lines().count(), 1 + 4);
     let info: serde_json::Value = serde_json::from_str(&read(&a.join("run.json"))).unwrap();
     assert_eq!(info["algorithm"], "vdn+jim");
@@ -294,14 +343,26 @@ name = "qmix+jim"
     assert_eq!(groups[1]["algorithm"], "qmix+jim");
     let md = read(&out.join("summary.md"));
     assert!(md.contains("positive reward: 0.06% (1 of 1600)"), "{md}");
-    for p in ["climbing_grid_2a-c200_eval.png", "climbing_grid_2a-c200_final.png", "climbing_grid_2a-c200_reward.png"] {
-        assert!(read_bytes(&out.join("plots").join(p)).starts_with(b"\x89PNG"), "{p}");
+    for p in [
+        "climbing_grid_2a-c200_eval.png",
+        "climbing_grid_2a-c200_final.png",
+        "climbing_grid_2a-c200_reward.png",
+    ] {
+        assert!(
+            read_bytes(&out.join("plots").join(p)).starts_with(b"\x89PNG"),
+            "{p}"
+        );
     }
     // a second call reuses the finished runs
     let t0 = Instant::now();
     ok(&args);
     assert!(t0.elapsed() < Duration::from_secs(20));
-    let e = fails(&["experiment", exp.to_str().unwrap(), "--settings", "climbing_grid/2a-c999"]);
+    let e = fails(&[
+        "experiment",
+        exp.to_str().unwrap(),
+        "--settings",
+        "climbing_grid/2a-c999",
+    ]);
     assert!(e.contains("2a-c999"), "{e}");
     let e = fails(&["experiment", "no-such-experiment"]);
     assert!(e.contains("no-such-experiment"), "{e}");

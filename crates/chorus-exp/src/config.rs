@@ -193,7 +193,9 @@ fn set_path(root: &mut toml::Table, path: &str, value: toml::Value) -> Result<()
 /// Parses one `key.path=value` override; the value is TOML (`7e-4`, `true`, `"x"`, `[1, 2]`)
 /// or, failing that, a bare string (`qmix`).
 pub fn parse_set(s: &str) -> Result<(String, toml::Value), ConfigError> {
-    let (k, v) = s.split_once('=').ok_or_else(|| ConfigError::BadSet(s.into()))?;
+    let (k, v) = s
+        .split_once('=')
+        .ok_or_else(|| ConfigError::BadSet(s.into()))?;
     let (k, v) = (k.trim(), v.trim());
     if k.is_empty() {
         return Err(ConfigError::BadSet(s.into()));
@@ -279,8 +281,7 @@ impl Config {
         if self.run.eval_episodes == 0 {
             return Err(bad("run.eval_episodes", "must be at least 1"));
         }
-        self.success_rule()
-            .map_err(|m| bad("run.success", &m))?;
+        self.success_rule().map_err(|m| bad("run.success", &m))?;
         self.value
             .validate("value")
             .map_err(|e| ConfigError::Invalid {

@@ -57,6 +57,10 @@ pub struct AlgorithmSpec {
     /// `key.path = value` overrides on top of the base config.
     #[serde(default)]
     pub set: toml::Table,
+    /// Overrides for this algorithm in one setting only (e.g. LIM's β on placement), applied
+    /// last: `[algorithm.per_setting."coordinated_placement/thesis"]`.
+    #[serde(default)]
+    pub per_setting: BTreeMap<String, toml::Table>,
 }
 
 /// A whole experiment file.
@@ -151,8 +155,8 @@ pub fn locate(name: &str) -> Result<PathBuf> {
 /// Reads and checks an experiment file.
 pub fn load(path: &Path) -> Result<ExperimentFile> {
     let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let f: ExperimentFile =
-        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message().trim()))?;
+    let f: ExperimentFile = toml::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message().trim()))?;
     if f.algorithm.is_empty() {
         bail!("{}: no [[algorithm]]", path.display());
     }
@@ -189,7 +193,11 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
                     format!(
                         "{}: no algorithm `{n}` (has: {})",
                         path.display(),
-                        f.algorithm.iter().map(|a| a.name.as_str()).collect::<Vec<_>>().join(", ")
+                        f.algorithm
+                            .iter()
+                            .map(|a| a.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
                     )
                 })?);
             }
@@ -210,15 +218,22 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
             .ok()
             .filter(|p| p.contains(&preset))
             .with_context(|| format!("setting `{setting}`: no such environment preset"))?;
-        for a in &algos {
-            for k in 0..seeds {
+        // seed-major, so a cut-short experiment has every algorithm at its first seeds
+        for k in 0..seeds {
+            for a in &algos {
                 let seed = o.first_seed + k as u64;
-                let mut sets = vec![format!("env.name=\"{env}\""), format!("env.preset=\"{preset}\"")];
+                let mut sets = vec![
+                    format!("env.name=\"{env}\""),
+                    format!("env.preset=\"{preset}\""),
+                ];
                 sets.extend(to_sets(budget));
                 if let Some(t) = f.setting.get(setting) {
                     sets.extend(to_sets(t));
                 }
                 sets.extend(to_sets(&a.set));
+                if let Some(t) = a.per_setting.get(setting) {
+                    sets.extend(to_sets(t));
+                }
                 sets.push(format!("run.seed={seed}"));
                 let cfg = Config::load(&base, &sets)
                     .with_context(|| format!("algorithm `{}`, setting `{setting}`", a.name))?;
@@ -249,7 +264,11 @@ pub fn run_experiment(name: &str, o: &ExperimentOptions) -> Result<Summary> {
     let (base, jobs) = plan(&path, &f, o)?;
     fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
     let exe = std::env::current_exe().context("locating the chorus binary")?;
-    let jobs_n = if f.experiment.exclusive { 1 } else { o.jobs.max(1) };
+    let jobs_n = if f.experiment.exclusive {
+        1
+    } else {
+        o.jobs.max(1)
+    };
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let one_thread = f.experiment.exclusive || jobs_n >= cores;
     let todo: Vec<&Job> = jobs
@@ -266,9 +285,11 @@ pub fn run_experiment(name: &str, o: &ExperimentOptions) -> Result<Summary> {
     let bar = if o.progress {
         let b = indicatif::ProgressBar::new(jobs.len() as u64);
         b.set_style(
-            indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs {msg}")
-                .expect("valid template")
-                .progress_chars("=> "),
+            indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:30}] {pos}/{len} runs {msg}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
         );
         b.set_position((jobs.len() - todo.len()) as u64);
         b
@@ -304,7 +325,10 @@ pub fn run_experiment(name: &str, o: &ExperimentOptions) -> Result<Summary> {
             let child = cmd
                 .spawn()
                 .with_context(|| format!("starting {}", exe.display()))?;
-            bar.set_message(format!("{} {} seed {}", job.algorithm, job.setting, job.seed));
+            bar.set_message(format!(
+                "{} {} seed {}",
+                job.algorithm, job.setting, job.seed
+            ));
             running.push((child, job));
         }
         if running.is_empty() {
@@ -431,7 +455,10 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
         let mut runs = Vec::new();
         let mut speeds = Vec::new();
         let mut series = Vec::new();
-        for j in jobs.iter().filter(|j| &j.algorithm == alg && &j.setting == setting) {
+        for j in jobs
+            .iter()
+            .filter(|j| &j.algorithm == alg && &j.setting == setting)
+        {
             let Ok(text) = fs::read_to_string(j.dir.join("result.json")) else {
                 continue;
             };
@@ -473,7 +500,10 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
         budget: budget.to_string(),
         groups,
     };
-    fs::write(out.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+    fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )?;
     let plots = out.join("plots");
     fs::create_dir_all(&plots)?;
     let mut md = format!(

@@ -1,8 +1,8 @@
 //! The experiment layer of Chorus: configs, run folders, metrics, the experiment registry,
 //! statistics and plots. It turns learners (`chorus-learn`) into reproducible runs on disk.
 
-pub mod plot;
-pub mod stats;
 pub mod config;
 pub mod experiment;
+pub mod plot;
 pub mod run;
+pub mod stats;

@@ -168,8 +168,8 @@ impl Csv {
     fn open(path: &Path, header: &str, truncate_to: Option<u64>) -> Result<Csv> {
         let f = match truncate_to {
             None => {
-                let mut f = File::create(path)
-                    .with_context(|| format!("creating {}", path.display()))?;
+                let mut f =
+                    File::create(path).with_context(|| format!("creating {}", path.display()))?;
                 writeln!(f, "{header}")?;
                 f
             }
@@ -207,8 +207,12 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
 /// Reads a run folder's `run.json`.
 pub fn read_info(dir: &Path) -> Result<RunInfo> {
     let p = dir.join("run.json");
-    let text = fs::read_to_string(&p)
-        .with_context(|| format!("{} is not a run folder (no readable run.json)", dir.display()))?;
+    let text = fs::read_to_string(&p).with_context(|| {
+        format!(
+            "{} is not a run folder (no readable run.json)",
+            dir.display()
+        )
+    })?;
     serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
 }
 
@@ -238,7 +242,12 @@ fn read_checkpoint(dir: &Path) -> Result<CheckpointIn> {
 }
 
 /// Trains `cfg` into `dir` (a new folder, or an existing run when `resume`).
-pub fn train(cfg: Option<Config>, dir: &Path, resume: bool, opts: &TrainOptions) -> Result<RunResult> {
+pub fn train(
+    cfg: Option<Config>,
+    dir: &Path,
+    resume: bool,
+    opts: &TrainOptions,
+) -> Result<RunResult> {
     let (cfg, info) = if resume {
         let info = read_info(dir)?;
         (info.config.clone(), info)
@@ -278,31 +287,36 @@ pub fn train(cfg: Option<Config>, dir: &Path, resume: bool, opts: &TrainOptions)
     } else {
         cfg.run.checkpoint_every
     };
-    let (mut episodes_csv, mut eval_csv, mut meta) = if resume && dir.join("checkpoint.bin").exists() {
-        let ck = read_checkpoint(dir)?;
-        trainer.restore(ck.trainer)?;
-        let m = ck.meta;
-        (
-            Csv::open(&dir.join("episodes.csv"), EPISODES_HEADER, Some(m.episodes_csv_len))?,
-            Csv::open(&dir.join("eval.csv"), EVAL_HEADER, Some(m.eval_csv_len))?,
-            m,
-        )
-    } else {
-        // a new run, or one killed before its first checkpoint: start from scratch
-        let meta = Meta {
-            version: CHECKPOINT_VERSION,
-            episodes_csv_len: 0,
-            eval_csv_len: 0,
-            next_eval: cfg.run.eval_every,
-            next_checkpoint: ckpt_every,
-            evals_done: 0,
+    let (mut episodes_csv, mut eval_csv, mut meta) =
+        if resume && dir.join("checkpoint.bin").exists() {
+            let ck = read_checkpoint(dir)?;
+            trainer.restore(ck.trainer)?;
+            let m = ck.meta;
+            (
+                Csv::open(
+                    &dir.join("episodes.csv"),
+                    EPISODES_HEADER,
+                    Some(m.episodes_csv_len),
+                )?,
+                Csv::open(&dir.join("eval.csv"), EVAL_HEADER, Some(m.eval_csv_len))?,
+                m,
+            )
+        } else {
+            // a new run, or one killed before its first checkpoint: start from scratch
+            let meta = Meta {
+                version: CHECKPOINT_VERSION,
+                episodes_csv_len: 0,
+                eval_csv_len: 0,
+                next_eval: cfg.run.eval_every,
+                next_checkpoint: ckpt_every,
+                evals_done: 0,
+            };
+            (
+                Csv::open(&dir.join("episodes.csv"), EPISODES_HEADER, None)?,
+                Csv::open(&dir.join("eval.csv"), EVAL_HEADER, None)?,
+                meta,
+            )
         };
-        (
-            Csv::open(&dir.join("episodes.csv"), EPISODES_HEADER, None)?,
-            Csv::open(&dir.join("eval.csv"), EVAL_HEADER, None)?,
-            meta,
-        )
-    };
     tracing::info!(
         dir = %dir.display(),
         algorithm = %info.algorithm,
@@ -382,7 +396,10 @@ pub fn train(cfg: Option<Config>, dir: &Path, resume: bool, opts: &TrainOptions)
         bar.set_position(trainer.frames());
         if st.episode % 20 == 0 {
             let m = recent.iter().sum::<f64>() / recent.len() as f64;
-            bar.set_message(format!("return(100 ep) {m:.2} eps {:.3}", trainer.epsilon()));
+            bar.set_message(format!(
+                "return(100 ep) {m:.2} eps {:.3}",
+                trainer.epsilon()
+            ));
         }
         let finished = trainer.frames() >= total;
         if trainer.frames() >= meta.next_eval || finished {
@@ -421,7 +438,11 @@ pub fn train(cfg: Option<Config>, dir: &Path, resume: bool, opts: &TrainOptions)
     let flops = trainer.update_flops(cfg.novelty()) * trainer.updates_here as f64;
     let result = RunResult {
         frames: trainer.frames(),
-        steps_per_s: if wall > 0.0 { done_here as f64 / wall } else { 0.0 },
+        steps_per_s: if wall > 0.0 {
+            done_here as f64 / wall
+        } else {
+            0.0
+        },
         wall_s: wall,
         updates: trainer.updates_here,
         update_s: trainer.update_seconds,

@@ -384,3 +384,56 @@ fn algorithm_colours_are_fixed_and_distinct() {
         plot::algorithm_colour("b", 1)
     );
 }
+
+#[test]
+fn climbing_levels_have_the_stated_positive_cells() {
+    use chorus_exp::experiment::climbing_landscape;
+    for (preset, cells) in [
+        ("2a-c50", 9),
+        ("2a-c70", 9),
+        ("2a-c90", 9),
+        ("2a-c100", 5),
+        ("2a-c150", 5),
+        ("2a-c200", 1),
+    ] {
+        let (frac, d, grid) = climbing_landscape(&format!("climbing_grid/{preset}")).unwrap();
+        assert_eq!(d, 40);
+        let n = grid.iter().filter(|&&r| r > 0.0).count();
+        assert_eq!(n, cells, "{preset}");
+        assert!((frac - cells as f64 / 1600.0).abs() < 1e-12);
+    }
+    assert!(climbing_landscape("climbing_grid/4a-c0.9").is_none());
+}
+
+#[test]
+fn every_shipped_config_loads() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        let text = std::fs::read_to_string(&p).unwrap();
+        if text.contains("[experiment]") {
+            let f = chorus_exp::experiment::load(&p).unwrap();
+            for budget in f.budget.keys() {
+                let o = chorus_exp::experiment::ExperimentOptions {
+                    budget: budget.clone(),
+                    seeds: Some(1),
+                    first_seed: 1,
+                    jobs: 1,
+                    settings: None,
+                    algorithms: None,
+                    out: std::env::temp_dir(),
+                    progress: false,
+                };
+                let (_, jobs) = chorus_exp::experiment::plan(&p, &f, &o)
+                    .unwrap_or_else(|e| panic!("{}: {e:#}", p.display()));
+                assert!(!jobs.is_empty());
+            }
+        } else {
+            chorus_exp::config::Config::load(&p, &[])
+                .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        }
+        n += 1;
+    }
+    assert!(n >= 10, "{n} configs");
+}

@@ -124,7 +124,10 @@ impl OffPolicyTrainer {
         if spec.max_steps == 0 {
             return Err(invalid(
                 "env",
-                format!("`{}` has no step limit; the episode replay needs one", spec.name),
+                format!(
+                    "`{}` has no step limit; the episode replay needs one",
+                    spec.name
+                ),
             ));
         }
         if !(setup.beta.is_finite() && setup.beta >= 0.0) {
@@ -285,10 +288,14 @@ impl OffPolicyTrainer {
                 Some(m) => m.rewards(&self.next_obs, stride, &mut self.r_int),
                 None => self.r_int.fill(0.0),
             }
-            self.ep.actions.extend(self.actions.iter().map(|&a| a as u32));
+            self.ep
+                .actions
+                .extend(self.actions.iter().map(|&a| a as u32));
             self.ep.r_ext.extend_from_slice(&self.rewards);
             self.ep.r_int.extend_from_slice(&self.r_int);
-            self.ep.terminal.push(if out.terminated { 1.0 } else { 0.0 });
+            self.ep
+                .terminal
+                .push(if out.terminated { 1.0 } else { 0.0 });
             Self::push_joint(&mut self.ep, &self.spec, &self.next_obs);
             self.frames += 1;
             st.return_ext += out.team_reward as f64;
@@ -296,8 +303,7 @@ impl OffPolicyTrainer {
             st.max_reward = st.max_reward.max(out.team_reward);
             st.length += 1;
             std::mem::swap(&mut self.obs, &mut self.next_obs);
-            let done =
-                out.terminated || out.truncated || self.ep.len() >= self.layout.max_len;
+            let done = out.terminated || out.truncated || self.ep.len() >= self.layout.max_len;
             if done {
                 st.terminated = out.terminated;
                 self.replay.push(&self.ep);
@@ -325,11 +331,8 @@ impl OffPolicyTrainer {
             .sample(self.batch_size, beta, &mut self.rng, &mut self.sample);
         self.replay.fill(&self.sample, &mut self.batch);
         let stats = self.learner.train(&self.batch, self.beta)?;
-        self.replay.update_priorities(
-            &self.sample.slots,
-            &self.learner.abs_td,
-            &self.batch.mask,
-        );
+        self.replay
+            .update_priorities(&self.sample.slots, &self.learner.abs_td, &self.batch.mask);
         if let Some(m) = &mut self.intrinsic {
             self.last_intrinsic_loss = Some(m.train(&self.batch)?);
         }
@@ -388,13 +391,19 @@ impl OffPolicyTrainer {
     /// Restores a checkpointed state of a trainer built from the same setup.
     pub fn restore(&mut self, s: TrainerState) -> Result<(), LearnError> {
         if s.replay.layout() != &self.layout || s.replay.capacity() != self.replay.capacity() {
-            return Err(LearnError::Checkpoint("replay layout or capacity differs".into()));
+            return Err(LearnError::Checkpoint(
+                "replay layout or capacity differs".into(),
+            ));
         }
         self.learner.restore(s.learner)?;
         match &mut self.intrinsic {
             Some(m) => m.restore(s.intrinsic)?,
             None if s.intrinsic.is_empty() => {}
-            None => return Err(LearnError::Checkpoint("unexpected intrinsic modules".into())),
+            None => {
+                return Err(LearnError::Checkpoint(
+                    "unexpected intrinsic modules".into(),
+                ))
+            }
         }
         self.replay = s.replay;
         self.rng = s.rng;

@@ -56,7 +56,11 @@ fn e3b_sherman_morrison_equals_the_explicit_inverse() {
         // b = ψᵀ C⁻¹ ψ with C before this state (eq. 4.3–4.4)
         let cinv = inverse(&c, k);
         let expect: f64 = (0..k)
-            .map(|i| (0..k).map(|j| psi[i] as f64 * cinv[i * k + j] * psi[j] as f64).sum::<f64>())
+            .map(|i| {
+                (0..k)
+                    .map(|j| psi[i] as f64 * cinv[i * k + j] * psi[j] as f64)
+                    .sum::<f64>()
+            })
             .sum();
         let b = e.bonus_of_embedding(&psi);
         assert!(
@@ -70,7 +74,10 @@ fn e3b_sherman_morrison_equals_the_explicit_inverse() {
         }
         let explicit = inverse(&c, k);
         for (x, y) in e.inverse_covariance().iter().zip(&explicit) {
-            assert!((x - y).abs() <= 1e-6 * (1.0 + y.abs()), "step {step}: {x} vs {y}");
+            assert!(
+                (x - y).abs() <= 1e-6 * (1.0 + y.abs()),
+                "step {step}: {x} vs {y}"
+            );
         }
     }
     // reset goes back to I/λ
@@ -152,12 +159,28 @@ fn double_timescale_reward_is_llec_times_eec() {
         m.reset(&xs[0]);
         xs[1..].iter().map(|x| m.reward(x)).collect::<Vec<f32>>()
     };
-    let full = module(RewardKind::DoubleTimescale { llec: true, eec: true });
-    let llec = module(RewardKind::DoubleTimescale { llec: true, eec: false });
+    let full = module(RewardKind::DoubleTimescale {
+        llec: true,
+        eec: true,
+    });
+    let llec = module(RewardKind::DoubleTimescale {
+        llec: true,
+        eec: false,
+    });
     // The same networks by hand: a module builds its RND, then its E3B, from one generator.
     let mut rng = Rng::new(9);
     let mut rnd = Rnd::new(4, 8, 16, cfg.rnd_hidden_layers, cfg.lr, &mut rng).unwrap();
-    let mut e3b = E3b::new(4, 3, 8, 16, cfg.e3b_hidden_layers, cfg.lr, cfg.ridge, &mut rng).unwrap();
+    let mut e3b = E3b::new(
+        4,
+        3,
+        8,
+        16,
+        cfg.e3b_hidden_layers,
+        cfg.lr,
+        cfg.ridge,
+        &mut rng,
+    )
+    .unwrap();
     let mut last = rnd.novelty(&xs[0]);
     e3b.reset();
     e3b.bonus(&xs[0]);
@@ -167,19 +190,39 @@ fn double_timescale_reward_is_llec_times_eec() {
         let n_llec = (nov - 0.5 * last).max(0.0); // eq. 4.6
         last = nov;
         let n_eec = (2.0 * e3b.bonus(x)).sqrt(); // eq. 4.7
-        assert!((full[t] - n_llec * n_eec).abs() <= 1e-6 * (1.0 + full[t].abs()), "step {t}"); // eq. 4.5
+        assert!(
+            (full[t] - n_llec * n_eec).abs() <= 1e-6 * (1.0 + full[t].abs()),
+            "step {t}"
+        ); // eq. 4.5
         assert_eq!(llec[t], n_llec, "step {t}: JIM-LLEC is N_LLEC alone");
         nonzero += (full[t] > 0.0) as usize;
     }
     assert!(nonzero > 0, "every reward was zero");
     // JIM-EEC builds only the E3B part, from the start of the generator
-    let eec = module(RewardKind::DoubleTimescale { llec: false, eec: true });
+    let eec = module(RewardKind::DoubleTimescale {
+        llec: false,
+        eec: true,
+    });
     let mut rng = Rng::new(9);
-    let mut e = E3b::new(4, 3, 8, 16, cfg.e3b_hidden_layers, cfg.lr, cfg.ridge, &mut rng).unwrap();
+    let mut e = E3b::new(
+        4,
+        3,
+        8,
+        16,
+        cfg.e3b_hidden_layers,
+        cfg.lr,
+        cfg.ridge,
+        &mut rng,
+    )
+    .unwrap();
     e.reset();
     e.bonus(&xs[0]);
     for (t, x) in xs[1..].iter().enumerate() {
-        assert_eq!(eec[t], (2.0 * e.bonus(x)).sqrt(), "step {t}: JIM-EEC is sqrt(2b)");
+        assert_eq!(
+            eec[t],
+            (2.0 * e.bonus(x)).sqrt(),
+            "step {t}: JIM-EEC is sqrt(2b)"
+        );
     }
 }
 
@@ -197,17 +240,29 @@ fn jim_reads_the_joint_observation_and_lim_the_local_one() {
         ..NoveltyConfig::default()
     };
     let mut rng = Rng::new(1);
-    let mut jim = IntrinsicSet::new(IntrinsicAlgo::E2sNoveld, IntrinsicMode::Joint, &cfg, &layout, &mut rng)
-        .unwrap()
-        .unwrap();
+    let mut jim = IntrinsicSet::new(
+        IntrinsicAlgo::E2sNoveld,
+        IntrinsicMode::Joint,
+        &cfg,
+        &layout,
+        &mut rng,
+    )
+    .unwrap()
+    .unwrap();
     assert!(jim.is_joint());
     assert_eq!(jim.modules().len(), 1);
     assert_eq!(jim.modules()[0].input_dim(), 6);
     assert_eq!(jim.modules()[0].action_dim(), 6);
     let mut rng = Rng::new(1);
-    let mut lim = IntrinsicSet::new(IntrinsicAlgo::E2sNoveld, IntrinsicMode::Local, &cfg, &layout, &mut rng)
-        .unwrap()
-        .unwrap();
+    let mut lim = IntrinsicSet::new(
+        IntrinsicAlgo::E2sNoveld,
+        IntrinsicMode::Local,
+        &cfg,
+        &layout,
+        &mut rng,
+    )
+    .unwrap()
+    .unwrap();
     assert_eq!(lim.modules().len(), 2);
     assert_eq!(lim.modules()[1].input_dim(), 3);
     let obs0 = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
@@ -221,7 +276,10 @@ fn jim_reads_the_joint_observation_and_lim_the_local_one() {
     jim.reset(&obs0, 3);
     jim.rewards(&next_b, 3, &mut rb);
     assert_eq!(ra[0], ra[1], "JIM gives every agent the same reward");
-    assert_ne!(ra[0], rb[0], "JIM's reward must depend on agent 1's observation");
+    assert_ne!(
+        ra[0], rb[0],
+        "JIM's reward must depend on agent 1's observation"
+    );
     lim.reset(&obs0, 3);
     lim.rewards(&next_a, 3, &mut ra);
     lim.reset(&obs0, 3);

@@ -86,7 +86,8 @@ fn layout() -> EpisodeLayout {
 fn two_episodes() -> (EpisodeBuf, EpisodeBuf) {
     let l = layout();
     let mut a = EpisodeBuf::new(&l);
-    a.obs.extend([0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2]);
+    a.obs
+        .extend([0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2]);
     a.actions.extend([0, 1, 2, 0]);
     a.r_ext.extend([1.0, 3.0, 5.0, 7.0]);
     a.r_int.extend([0.5, 0.5, 1.0, 2.0]);

@@ -53,8 +53,8 @@ fn prioritised_sampling_is_proportional() {
         .collect();
     let total: f64 = pri.iter().map(|p| p.powf(alpha)).sum();
     let expect: Vec<f64> = pri.iter().map(|p| p.powf(alpha) / total).collect();
-    for k in 0..5 {
-        assert!((rep.probability(k) - expect[k]).abs() < 1e-9);
+    for (k, e) in expect.iter().enumerate() {
+        assert!((rep.probability(k) - e).abs() < 1e-9);
     }
     let mut rng = Rng::new(99);
     let mut s = Sample::default();
@@ -76,12 +76,19 @@ fn prioritised_sampling_is_proportional() {
             (counts[k] as f64 - e).powi(2) / e
         })
         .sum();
-    assert!(chi2 < 18.47, "chi2 {chi2}, counts {counts:?}, expected {expect:?}");
+    assert!(
+        chi2 < 18.47,
+        "chi2 {chi2}, counts {counts:?}, expected {expect:?}"
+    );
     // weights (P·n)^−β / max: the least likely episode (0) gets weight 1
     let pmin = expect.iter().cloned().fold(f64::INFINITY, f64::min);
     for k in 0..5 {
         let w = ((expect[k] * 5.0).powf(-beta) / (pmin * 5.0).powf(-beta)) as f32;
-        assert!((weights[k] - w).abs() < 1e-5, "weight {k}: {} vs {w}", weights[k]);
+        assert!(
+            (weights[k] - w).abs() < 1e-5,
+            "weight {k}: {} vs {w}",
+            weights[k]
+        );
     }
     assert!((weights[0] - 1.0).abs() < 1e-6);
     assert!(weights.iter().all(|&w| w <= 1.0 + 1e-6));

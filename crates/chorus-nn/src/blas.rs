@@ -1,9 +1,10 @@
 //! Row-major GEMM on slices, backed by `matrixmultiply` (benchmarked against the `gemm` crate
 //! in `benches/gemm.rs`: matrixmultiply was faster on 7 of the 8 workload shapes here, e.g.
-//! 69 vs 53 GFLOP/s on `[6464×64]·[64×192]`, and builds in seconds). Products above about a
-//! million multiply-adds are split in two along the rows (or columns) of the output and run on
-//! both cores through [`crate::pool`]; smaller ones stay on the calling thread, so threading
-//! never slows small products.
+//! 69 vs 53 GFLOP/s on `[6464×64]·[64×192]`, and builds in seconds). Products above about
+//! 33 million multiply-adds (2^25, a millisecond of one core) are split in two along the rows
+//! (or columns) of the output and run on both cores through [`crate::pool`]; smaller ones stay
+//! on the calling thread, so threading never slows small products (every product of a
+//! thesis-sized QMIX or JIM update is below the threshold).
 //!
 //! Products with very few rows against a transposed right operand (`x · Wᵀ` at acting time,
 //! batch 1–16) skip GEMM packing and use dot products over contiguous weight rows.

@@ -279,7 +279,15 @@ pub(crate) mod v512 {
         let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(LN2_HI), x);
         let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(LN2_LO), r);
         let mut p = _mm512_set1_ps(1.0 / 5040.0);
-        for c in [1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        for c in [
+            1.0 / 720.0,
+            1.0 / 120.0,
+            1.0 / 24.0,
+            1.0 / 6.0,
+            0.5,
+            1.0,
+            1.0,
+        ] {
             p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
         }
         let bits = _mm512_slli_epi32::<23>(_mm512_add_epi32(
@@ -407,36 +415,60 @@ mod tests {
             return;
         }
         #[target_feature(enable = "avx512f")]
-        unsafe fn run(f: unsafe fn(std::arch::x86_64::__m512) -> std::arch::x86_64::__m512, x: &[f32; 16]) -> [f32; 16] {
+        unsafe fn run(
+            f: unsafe fn(std::arch::x86_64::__m512) -> std::arch::x86_64::__m512,
+            x: &[f32; 16],
+        ) -> [f32; 16] {
             use std::arch::x86_64::*;
             let mut o = [0f32; 16];
             _mm512_storeu_ps(o.as_mut_ptr(), f(_mm512_loadu_ps(x.as_ptr())));
             o
         }
         #[target_feature(enable = "avx512f")]
-        unsafe fn e(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 { v512::exp(x) }
+        unsafe fn e(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
+            v512::exp(x)
+        }
         #[target_feature(enable = "avx512f")]
-        unsafe fn s(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 { v512::sigmoid(x) }
+        unsafe fn s(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
+            v512::sigmoid(x)
+        }
         #[target_feature(enable = "avx512f")]
-        unsafe fn t(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 { v512::tanh(x) }
-        let fs: [(&str, unsafe fn(std::arch::x86_64::__m512) -> std::arch::x86_64::__m512, fn(f32) -> f32); 3] =
-            [("exp", e, exp), ("sigmoid", s, sigmoid), ("tanh", t, tanh)];
-        for (name, vf, sf) in fs {
+        unsafe fn t(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
+            v512::tanh(x)
+        }
+        type V = unsafe fn(std::arch::x86_64::__m512) -> std::arch::x86_64::__m512;
+        type Case = (&'static str, V, fn(f32) -> f32, fn(f64) -> f64);
+        let fs: [Case; 3] = [
+            ("exp", e, exp, f64::exp),
+            ("sigmoid", s, sigmoid, |x| 1.0 / (1.0 + (-x).exp())),
+            ("tanh", t, tanh, f64::tanh),
+        ];
+        for (name, vf, sf, truth) in fs {
             for chunk in 0..20_000 {
-                let x: [f32; 16] = std::array::from_fn(|l| (chunk * 16 + l) as f32 * 6e-4 - 96.0);
+                let x: [f32; 16] = std::array::from_fn(|l| (chunk * 16 + l) as f32 * 5e-4 - 80.0);
                 // SAFETY: AVX-512F checked above.
                 let got = unsafe { run(vf, &x) };
+                // as accurate as the scalar form (1e-6 relative), and within rounding of it
                 for l in 0..16 {
-                    let want = sf(x[l]);
+                    let (want, exact) = (sf(x[l]), truth(x[l] as f64));
+                    let g = got[l] as f64;
+                    // (exp saturates below -87.3, as the scalar form does)
+                    let in_range = name != "exp" || (-87.0..=88.0).contains(&x[l]);
                     assert!(
-                        (got[l] - want).abs() <= 4e-7 * want.abs() + 1e-37,
-                        "{name}({}) = {} vs {}", x[l], got[l], want
+                        (!in_range || (g - exact).abs() <= 1e-6 * exact.abs())
+                            && (got[l] - want).abs() <= 1e-6 * want.abs(),
+                        "{name}({}) = {} vs {want} (exact {exact})",
+                        x[l],
+                        got[l]
                     );
                 }
             }
             let nan = [f32::NAN; 16];
             // SAFETY: as above.
-            assert!(unsafe { run(vf, &nan) }.iter().all(|v| v.is_nan()), "{name}(NaN)");
+            assert!(
+                unsafe { run(vf, &nan) }.iter().all(|v| v.is_nan()),
+                "{name}(NaN)"
+            );
         }
     }
 

@@ -3,8 +3,9 @@
 //! by rows or columns of the output), GRU unrolls and acting steps (split by batch), and large
 //! elementwise passes.
 //!
-//! Every call site only forks above a size threshold (tens of microseconds of work, against a
-//! fork cost of a few microseconds), and nested forks run sequentially, so threading never
+//! Every call site only forks above a size threshold (around a millisecond of work: on a busy
+//! machine a fork can wait a scheduler slice for the worker, far more than its nominal few
+//! microseconds), and nested forks run sequentially, so threading never
 //! makes small work slower. `CHORUS_NN_THREADS=1` disables it (read once).
 
 use std::cell::Cell;

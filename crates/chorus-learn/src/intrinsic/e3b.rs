@@ -5,12 +5,11 @@
 
 use chorus_nn::layers::Mlp;
 use chorus_nn::optim::{Adam, AdamConfig};
-use chorus_nn::optim::Optimizer;
 use chorus_nn::{Params, Tape};
 use chorus_rng::Rng;
 use serde::{Deserialize, Serialize};
 
-use super::mlp::{authors_mlp, forward_into, MlpScratch};
+use super::mlp::{authors_mlp, forward_into, masked_mse_step, MlpScratch};
 use crate::error::LearnError;
 
 /// Embedding, inverse model and the episode's inverse covariance.
@@ -178,22 +177,16 @@ impl E3b {
         let pair = tp.concat(&[now, next]);
         let pred = self.inverse.forward(tp, &self.params, pair);
         let target = tp.input(&actions[..rows * a], &[rows, a]);
-        let d = tp.sub(pred, target);
-        let d2 = tp.square(d);
         let mv = tp.input(&self.mask, &[rows, a]);
-        let loss = tp.masked_mean(d2, mv);
-        let l = tp.value(loss)[0];
-        if !l.is_finite() {
-            return Err(LearnError::NonFinite {
-                what: "E3B inverse-dynamics loss",
-                value: l,
-                update: self.opt.steps(),
-            });
-        }
-        self.params.zero_grad();
-        tp.backward(loss, &mut self.params);
-        self.opt.step(&mut self.params.data, &self.params.grad);
-        Ok(l)
+        masked_mse_step(
+            tp,
+            pred,
+            target,
+            mv,
+            &mut self.params,
+            &mut self.opt,
+            "E3B inverse-dynamics loss",
+        )
     }
 
     /// The state, for a checkpoint.

@@ -3,8 +3,12 @@
 
 use chorus_nn::infer::linear_into;
 use chorus_nn::layers::{Mlp, WeightInit};
+use chorus_nn::optim::{Adam, Optimizer};
 use chorus_nn::{Act, Params};
+use chorus_nn::{Tape, Var};
 use chorus_rng::Rng;
+
+use crate::error::LearnError;
 
 /// `Linear(in,h) → ReLU → [Linear(h,h) → ReLU]×hidden_layers → Linear(h,out)`, orthogonal
 /// init with gain √2 on every layer (output included), zero biases, no output activation.
@@ -67,4 +71,33 @@ pub fn forward_into<'s>(p: &Params, mlp: &Mlp, x: &[f32], s: &'s mut MlpScratch)
     } else {
         &s.b[..out]
     }
+}
+
+/// One Adam step on the masked mean squared error between `pred` and the constant `target`
+/// (mask `m` of their size): the training step of the RND predictor and of E3B's inverse
+/// model. A non-finite loss is an error and leaves the parameters untouched.
+pub fn masked_mse_step(
+    tp: &mut Tape,
+    pred: Var,
+    target: Var,
+    m: Var,
+    params: &mut Params,
+    opt: &mut Adam,
+    what: &'static str,
+) -> Result<f32, LearnError> {
+    let d = tp.sub(pred, target);
+    let d2 = tp.square(d);
+    let loss = tp.masked_mean(d2, m);
+    let l = tp.value(loss)[0];
+    if !l.is_finite() {
+        return Err(LearnError::NonFinite {
+            what,
+            value: l,
+            update: opt.steps(),
+        });
+    }
+    params.zero_grad();
+    tp.backward(loss, params);
+    opt.step(&mut params.data, &params.grad);
+    Ok(l)
 }

@@ -160,7 +160,9 @@ impl Novelty {
     ) -> Result<Novelty, LearnError> {
         let uses_rnd = matches!(
             kind,
-            RewardKind::Rnd | RewardKind::NovelD { .. } | RewardKind::DoubleTimescale { llec: true, .. }
+            RewardKind::Rnd
+                | RewardKind::NovelD { .. }
+                | RewardKind::DoubleTimescale { llec: true, .. }
         );
         let uses_e3b = matches!(
             kind,
@@ -267,7 +269,11 @@ impl Novelty {
             }
             RewardKind::E3b => b.unwrap_or(0.0),
             RewardKind::DoubleTimescale { llec: l, eec } => {
-                let f1 = if l { llec(self, nov.unwrap_or(0.0)) } else { 1.0 };
+                let f1 = if l {
+                    llec(self, nov.unwrap_or(0.0))
+                } else {
+                    1.0
+                };
                 let f2 = if eec {
                     (2.0 * b.unwrap_or(0.0)).max(0.0).sqrt()
                 } else {
@@ -322,12 +328,20 @@ impl Novelty {
         match (&mut self.rnd, s.rnd) {
             (Some(r), Some(st)) => r.restore(st)?,
             (None, None) => {}
-            _ => return Err(LearnError::Checkpoint("intrinsic module kind differs".into())),
+            _ => {
+                return Err(LearnError::Checkpoint(
+                    "intrinsic module kind differs".into(),
+                ))
+            }
         }
         match (&mut self.e3b, s.e3b) {
             (Some(e), Some(st)) => e.restore(st)?,
             (None, None) => {}
-            _ => return Err(LearnError::Checkpoint("intrinsic module kind differs".into())),
+            _ => {
+                return Err(LearnError::Checkpoint(
+                    "intrinsic module kind differs".into(),
+                ))
+            }
         }
         Ok(())
     }

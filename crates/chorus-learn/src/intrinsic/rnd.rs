@@ -3,12 +3,11 @@
 
 use chorus_nn::layers::Mlp;
 use chorus_nn::optim::{Adam, AdamConfig};
-use chorus_nn::optim::Optimizer;
 use chorus_nn::{Params, Tape};
 use chorus_rng::Rng;
 use serde::{Deserialize, Serialize};
 
-use super::mlp::{authors_mlp, forward_into, MlpScratch};
+use super::mlp::{authors_mlp, forward_into, masked_mse_step, MlpScratch};
 use crate::error::LearnError;
 
 /// A target/predictor pair.
@@ -113,22 +112,8 @@ impl Rnd {
         let tv = self.target.forward(tp, &self.target_params, xv);
         tp.set_frozen(false);
         let pv = self.predictor.forward(tp, &self.params, xv);
-        let d = tp.sub(pv, tv);
-        let d2 = tp.square(d);
         let mv = tp.input(&self.mask, &[r, e]);
-        let loss = tp.masked_mean(d2, mv);
-        let l = tp.value(loss)[0];
-        if !l.is_finite() {
-            return Err(LearnError::NonFinite {
-                what: "RND loss",
-                value: l,
-                update: self.opt.steps(),
-            });
-        }
-        self.params.zero_grad();
-        tp.backward(loss, &mut self.params);
-        self.opt.step(&mut self.params.data, &self.params.grad);
-        Ok(l)
+        masked_mse_step(tp, pv, tv, mv, &mut self.params, &mut self.opt, "RND loss")
     }
 
     /// The state, for a checkpoint.

@@ -232,7 +232,8 @@ impl EpisodeReplay {
         term[..len].copy_from_slice(&ep.terminal);
         term[len..].fill(0.0);
         self.lens[s] = len as u32;
-        if let (Some(tree), Sampling::Prioritised { alpha, .. }) = (&mut self.tree, &self.sampling) {
+        if let (Some(tree), Sampling::Prioritised { alpha, .. }) = (&mut self.tree, &self.sampling)
+        {
             tree.set(s, self.max_priority.powf(*alpha));
         }
         self.next = (s + 1) % self.capacity;

@@ -18,11 +18,11 @@
 
 use chorus_nn::infer::{ActBuffers, GruAgent};
 use chorus_nn::layers::QMixer;
+use chorus_nn::optim::Optimizer;
 use chorus_nn::optim::{
     clip_grad_norm, hard_update, soft_update, AdamConfig, AnyOptimizer, OptimizerConfig,
     RmsPropConfig,
 };
-use chorus_nn::optim::Optimizer;
 use chorus_nn::{Act, Params, Tape, Var};
 use chorus_rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -597,9 +597,11 @@ impl QLearner {
         self.opt.step(&mut self.params.data, &self.params.grad);
         self.updates += 1;
         match self.cfg.target_update {
-            TargetUpdate::Soft => {
-                soft_update(&mut self.target.data, &self.params.data, self.cfg.tau as f32)
-            }
+            TargetUpdate::Soft => soft_update(
+                &mut self.target.data,
+                &self.params.data,
+                self.cfg.tau as f32,
+            ),
             TargetUpdate::Hard => {
                 if self.updates.is_multiple_of(self.cfg.target_interval) {
                     hard_update(&mut self.target.data, &self.params.data);

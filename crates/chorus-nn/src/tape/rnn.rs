@@ -295,7 +295,7 @@ fn gru_gates_fwd(
     let h3 = 3 * h;
     let rows = out.len() / h;
     #[cfg(target_arch = "x86_64")]
-    if h % 16 == 0 && math::v512::available() {
+    if h.is_multiple_of(16) && math::v512::available() {
         assert!(
             gi.len() >= rows * h3
                 && gh.len() >= rows * h3
