@@ -3,21 +3,29 @@
 use chorus_env::Env;
 use chorus_gridworld::{ClimbingGrid, PredatorPrey, CLIMBING_PRESETS, PREDATOR_PREY_PRESETS};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 
 struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    /// Allocations made by this thread only: the test harness' own threads may allocate at any
+    /// time (it did once under heavy load), and the environment steps on the test's thread.
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn allocs() -> usize {
+    ALLOCS.with(|c| c.get())
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -33,7 +41,7 @@ fn count_allocs(env: &mut dyn Env, scripted: Option<usize>) -> usize {
     let mut actions = vec![0usize; spec.n_agents];
     let prey = vec![4usize; scripted.unwrap_or(0)];
     env.reset(3, &mut obs);
-    let before = ALLOCS.load(Ordering::Relaxed);
+    let before = allocs();
     for t in 0..20_000usize {
         for (i, a) in actions.iter_mut().enumerate() {
             *a = (t * 7 + i * 3 + t / 5) % spec.n_actions[i];
@@ -48,7 +56,7 @@ fn count_allocs(env: &mut dyn Env, scripted: Option<usize>) -> usize {
             env.reset(t as u64, &mut obs);
         }
     }
-    ALLOCS.load(Ordering::Relaxed) - before
+    allocs() - before
 }
 
 #[test]

@@ -17,7 +17,7 @@ pub struct LinearSchedule {
 impl LinearSchedule {
     /// The value at step `t`.
     pub fn value(&self, t: u64) -> f64 {
-        if self.steps <= 1 {
+        if self.steps <= 1 || t >= self.steps - 1 {
             return self.end;
         }
         let f = t.min(self.steps - 1) as f64 / (self.steps - 1) as f64;
