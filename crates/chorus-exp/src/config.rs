@@ -243,27 +243,25 @@ impl Config {
                 msg,
             }
         };
-        let table: toml::Table = text.parse().map_err(located)?;
-        // Deserialise the text itself first: its errors carry the line of the offending key.
+        // Deserialise the text itself first: its errors carry the line of the offending key,
+        // and an error is blamed on the file before any --set is applied.
         let direct: Config = toml::from_str(text).map_err(located)?;
         direct.validate(origin)?;
         if sets.is_empty() {
-            return from_table(table, origin);
+            return Ok(direct);
         }
-        // Check the file alone first, so an error is blamed on the file or on one --set.
-        from_table(table.clone(), origin)?;
-        let mut merged = table;
+        let mut merged: toml::Table = text.parse().map_err(located)?;
+        let mut cfg = direct;
         for s in sets {
             let (k, v) = parse_set(s)?;
-            let mut probe = merged.clone();
-            set_path(&mut probe, &k, v).map_err(|msg| ConfigError::Invalid {
+            set_path(&mut merged, &k, v).map_err(|msg| ConfigError::Invalid {
                 origin: format!("--set {k}"),
                 msg,
             })?;
-            from_table(probe.clone(), &format!("{origin} with --set {k}"))?;
-            merged = probe;
+            // checked after each --set, so the error names the one that broke it
+            cfg = from_table(merged.clone(), &format!("{origin} with --set {k}"))?;
         }
-        from_table(merged, origin)
+        Ok(cfg)
     }
 
     /// Range checks that serde cannot express.

@@ -235,9 +235,9 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
                     sets.extend(to_sets(t));
                 }
                 sets.push(format!("run.seed={seed}"));
-                let cfg = Config::load(&base, &sets)
+                // resolve each job's config now, so a bad one fails before any run starts
+                Config::load(&base, &sets)
                     .with_context(|| format!("algorithm `{}`, setting `{setting}`", a.name))?;
-                let _ = cfg;
                 let dir = o
                     .out
                     .join("runs")

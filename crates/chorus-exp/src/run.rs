@@ -250,7 +250,7 @@ pub fn train(
 ) -> Result<RunResult> {
     let (cfg, info) = if resume {
         let info = read_info(dir)?;
-        (info.config.clone(), info)
+        (info.config.clone(), None)
     } else {
         let cfg = cfg.context("a config is needed for a new run")?;
         if dir.join("run.json").exists() {
@@ -260,9 +260,6 @@ pub fn train(
                 dir.display()
             );
         }
-        // build everything once before creating the folder, so a bad setting leaves nothing behind
-        OffPolicyTrainer::new(make_env(&cfg)?, &cfg.setup())?;
-        fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let info = RunInfo {
             algorithm: cfg.algorithm_name(),
             setting: setting_of(&cfg)?,
@@ -272,16 +269,25 @@ pub fn train(
             version: env!("CARGO_PKG_VERSION").to_string(),
             config: cfg.clone(),
         };
-        write_json(&dir.join("run.json"), &info)?;
-        (cfg, info)
+        (cfg, Some(info))
     };
     let success = cfg
         .success_rule()
         .map_err(|m| anyhow::anyhow!("run.success: {m}"))?;
+    // Everything is built before a new run's folder is created, so a bad setting leaves
+    // nothing behind.
     let env = make_env(&cfg)?;
     let mut eval_env = make_env(&cfg)?;
     let setup = cfg.setup();
     let mut trainer = OffPolicyTrainer::new(env, &setup)?;
+    let info = match info {
+        Some(info) => {
+            fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            write_json(&dir.join("run.json"), &info)?;
+            info
+        }
+        None => read_info(dir)?,
+    };
     let ckpt_every = if cfg.run.checkpoint_every == 0 {
         u64::MAX
     } else {
