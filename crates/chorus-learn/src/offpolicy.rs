@@ -103,7 +103,6 @@ pub struct OffPolicyTrainer {
     next_obs: Vec<f32>,
     rewards: Vec<f32>,
     actions: Vec<usize>,
-    r_int: Vec<f32>,
     ep: EpisodeBuf,
     sample: Sample,
     batch: Batch,
@@ -186,7 +185,6 @@ impl OffPolicyTrainer {
             next_obs: vec![0.0; spec.obs_len()],
             rewards: vec![0.0; n],
             actions: vec![0; n],
-            r_int: vec![0.0; n],
             ep: EpisodeBuf::new(&layout),
             sample: Sample::default(),
             batch: Batch::default(),
@@ -277,6 +275,7 @@ impl OffPolicyTrainer {
             max_reward: f32::NEG_INFINITY,
             ..EpisodeStats::default()
         };
+        let mut pending = 0;
         loop {
             let eps = self.eps.value(self.frames);
             self.learner
@@ -284,34 +283,33 @@ impl OffPolicyTrainer {
             let out = self
                 .env
                 .step(&self.actions, &mut self.next_obs, &mut self.rewards);
-            match &mut self.intrinsic {
-                Some(m) => m.rewards(&self.next_obs, stride, &mut self.r_int),
-                None => self.r_int.fill(0.0),
-            }
             self.ep
                 .actions
                 .extend(self.actions.iter().map(|&a| a as u32));
             self.ep.r_ext.extend_from_slice(&self.rewards);
-            self.ep.r_int.extend_from_slice(&self.r_int);
+            // filled in by `flush_intrinsic` before the episode is stored or any update
+            self.ep.r_int.extend(std::iter::repeat_n(0.0, n));
             self.ep
                 .terminal
                 .push(if out.terminated { 1.0 } else { 0.0 });
             Self::push_joint(&mut self.ep, &self.spec, &self.next_obs);
             self.frames += 1;
             st.return_ext += out.team_reward as f64;
-            st.return_int += self.r_int.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
             st.max_reward = st.max_reward.max(out.team_reward);
             st.length += 1;
             std::mem::swap(&mut self.obs, &mut self.next_obs);
             let done = out.terminated || out.truncated || self.ep.len() >= self.layout.max_len;
+            let update = self.frames.is_multiple_of(self.frames_per_update as u64)
+                && self.replay.len() + usize::from(done) >= self.batch_size;
+            if done || update {
+                self.flush_intrinsic(&mut pending);
+            }
             if done {
                 st.terminated = out.terminated;
                 self.replay.push(&self.ep);
                 self.episodes += 1;
             }
-            if self.frames.is_multiple_of(self.frames_per_update as u64)
-                && self.replay.len() >= self.batch_size
-            {
+            if update {
                 self.update()?;
             }
             if done {
@@ -320,7 +318,24 @@ impl OffPolicyTrainer {
         }
         st.step = self.frames;
         st.episode = self.episodes;
+        st.return_int = self
+            .ep
+            .r_int
+            .chunks_exact(n)
+            .map(|r| r.iter().map(|&r| r as f64).sum::<f64>() / n as f64)
+            .sum();
         Ok(st)
+    }
+
+    /// Computes the intrinsic rewards of the episode's steps from `*pending` on, with the
+    /// modules as they are now, in one batch: called before the episode is stored and before
+    /// every update, so each reward is that of the networks at the step's collection.
+    fn flush_intrinsic(&mut self, pending: &mut usize) {
+        let len = self.ep.len();
+        if let Some(m) = &mut self.intrinsic {
+            m.rewards_steps(&self.ep.obs, *pending, len, &mut self.ep.r_int);
+        }
+        *pending = len;
     }
 
     /// One learner update (and one intrinsic-module step) on a fresh replay sample.

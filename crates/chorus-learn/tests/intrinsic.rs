@@ -316,3 +316,76 @@ fn rnd_prediction_error_falls_on_trained_states() {
     let mut b = Rnd::new(4, 8, 32, 3, 1e-3, &mut rng).unwrap();
     assert_eq!(a.train(&xs, &m2).unwrap(), b.train(&junk, &m2).unwrap());
 }
+
+#[test]
+fn episode_batched_rewards_equal_step_by_step_rewards() {
+    // the trainer computes an episode's rewards in batches (`rewards_steps`); they must be the
+    // rewards of calling `rewards` after every step, for every kind and for JIM and LIM
+    let layout = EpisodeLayout {
+        n_agents: 2,
+        obs_dims: vec![5, 5],
+        n_actions: vec![3, 3],
+        max_len: 12,
+    };
+    let cfg = NoveltyConfig {
+        embed: 8,
+        hidden: 32,
+        ..NoveltyConfig::default()
+    };
+    let mut rng = Rng::new(9);
+    // a 12-step episode of one-hot cells that revisits some, so NovelD's gate fires
+    let cells = [0usize, 1, 2, 1, 0, 3, 4, 4, 3, 2, 1, 0, 4];
+    let mut ep_obs = Vec::new();
+    let mut env_obs = Vec::new(); // [N, stride = 5] per step
+    for (t, &c) in cells.iter().enumerate() {
+        let row: Vec<f32> = (0..10)
+            .map(|j| {
+                if j == c || j == 5 + (c + t) % 5 {
+                    1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        ep_obs.extend_from_slice(&row);
+        env_obs.push(row);
+    }
+    for algo in [
+        IntrinsicAlgo::Rnd,
+        IntrinsicAlgo::Noveld,
+        IntrinsicAlgo::E3b,
+        IntrinsicAlgo::E2sNoveld,
+    ] {
+        for mode in [IntrinsicMode::Joint, IntrinsicMode::Local] {
+            let seed = rng.next_u64();
+            let mut a = IntrinsicSet::new(algo, mode, &cfg, &layout, &mut Rng::new(seed))
+                .unwrap()
+                .unwrap();
+            let mut b = IntrinsicSet::new(algo, mode, &cfg, &layout, &mut Rng::new(seed))
+                .unwrap()
+                .unwrap();
+            let len = cells.len() - 1;
+            let mut step = vec![0.0f32; len * 2];
+            a.reset(&env_obs[0], 5);
+            for t in 0..len {
+                a.rewards(&env_obs[t + 1], 5, &mut step[t * 2..t * 2 + 2]);
+            }
+            // the batched path in two pieces, as when an update falls inside an episode
+            let mut batched = vec![0.0f32; len * 2];
+            b.reset(&env_obs[0], 5);
+            b.rewards_steps(&ep_obs, 0, 5, &mut batched);
+            b.rewards_steps(&ep_obs, 5, len, &mut batched);
+            let zeros = step.iter().filter(|&&r| r == 0.0).count();
+            for (x, y) in step.iter().zip(&batched) {
+                assert!(
+                    (x - y).abs() <= 1e-5 * (1.0 + x.abs()),
+                    "{algo:?} {mode:?}: {step:?} vs {batched:?}"
+                );
+            }
+            assert!(zeros < step.len(), "{algo:?} {mode:?}: all rewards zero");
+            if algo == IntrinsicAlgo::Noveld {
+                assert!(zeros > 0, "the gate should zero revisits");
+            }
+        }
+    }
+}

@@ -18,12 +18,12 @@
 //!
 //! With AVX-512, training products go to the crate's kernels too: `A · op(B)` packs `op(B)`
 //! into a reused thread-local buffer ([`pack_nt`] / [`pack_nn`]) for the packed kernel, and the
-//! weight gradients `Aᵀ · B` run on a kernel that reads both operands in place, so a warm
-//! training iteration allocates nothing. On the QMIX update this took the single-thread time
-//! from about 63 to 59 ms and two-thread medians by about 3% (interleaved rounds on a noisy
-//! 2-core VM; single-thread, the skinny shapes reach 100–145 GFLOP/s against
-//! matrixmultiply's 45–120 for `A · op(B)`, and about the same for `Aᵀ · B`, where the gain
-//! is mostly the two-core split and no page faults from fresh packing buffers). Other CPUs
+//! weight gradients `Aᵀ · B` run on a BLIS-style blocked kernel that packs both operands into
+//! reused thread-local buffers, so a warm training iteration allocates nothing. When the
+//! packed path landed, it took the QMIX update's single-thread time from about 63 to 59 ms
+//! (interleaved rounds on a noisy 2-core VM whose CPU reached 100–145 GFLOP/s on the skinny
+//! shapes; the 2.0 GHz Xeon of a later session peaks at 48–72 GFLOP/s, so absolute numbers
+//! depend on the machine under you). Other CPUs
 //! keep `matrixmultiply` for those products.
 
 use crate::pool::{self, SendPtr};
@@ -71,8 +71,8 @@ pub fn sgemm(
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if ta && !tb && alpha == 1.0 && (beta == 0.0 || beta == 1.0) && has_avx512() {
-        tn_sgemm(m, n, k, a, b, beta == 1.0, c);
+    if ta && alpha == 1.0 && (beta == 0.0 || beta == 1.0) && has_avx512() {
+        blocked_sgemm(ta, tb, m, n, k, a, b, beta == 1.0, c);
         return;
     }
     #[cfg(target_arch = "x86_64")]
@@ -107,6 +107,8 @@ thread_local! {
     static KSPLIT: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
     /// The packed right operand of [`packed_sgemm`] (grown once, then reused).
     static PACKBUF: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+    /// The packed `KC × n` block of `op(B)` of [`blocked_sgemm`] (grown once, then reused).
+    static BPACK: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 /// Output widths up to this go to the dot-product kernel in [`sgemm`] whatever the rows.
@@ -165,141 +167,306 @@ fn has_avx512() -> bool {
     *HAS.get_or_init(|| std::arch::is_x86_feature_detected!("avx512f"))
 }
 
-/// `C = Aᵀ · B (+ C)` with `A: [k, m]`, `B: [k, n]` (weight gradients: `k` = batch rows) on
-/// AVX-512, split over both cores by rows (or columns) of `C` when large. Both operands are
-/// read row by row in place, so nothing is packed or allocated.
+/// Reduction rows one pass of [`blocked_avx512`] covers: a `KC × 32` pair of `op(B)` panels
+/// (32 KiB) streams from L2 while the packed `12 × KC` block of `op(A)` (12 KiB) stays in L1.
 #[cfg(target_arch = "x86_64")]
-fn tn_sgemm(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], acc: bool, c: &mut [f32]) {
-    let cp = SendPtr(c.as_mut_ptr());
-    let (ap, bp) = (
-        SendPtr(a.as_ptr() as *mut f32),
-        SendPtr(b.as_ptr() as *mut f32),
-    );
-    // SAFETY: AVX-512F is present, the slices were checked against the shapes by `sgemm`, and
-    // the two halves of a split write disjoint blocks of C.
-    let run = move |i0: usize, i1: usize, j0: usize, j1: usize| unsafe {
-        tn_avx512(m, n, k, ap, bp, acc, cp, i0, i1, j0, j1)
+const KC: usize = 256;
+
+/// `C = op(A) · op(B) (+ C)` on AVX-512, blocked as BLIS does: for each block of `KC`
+/// reduction rows, `op(B)` is packed into contiguous 16-column panels and each 12-row block
+/// of `op(A)` into a contiguous `KC × 12` strip, so the microkernel reads both operands
+/// sequentially. [`sgemm`] sends it the weight gradients `Aᵀ · B` (`k` = batch rows), split
+/// over both cores by rows (or columns) of `C` when large. Reading those operands in place
+/// (the kernel before) walked `k` rows 2 KiB apart for a 512-wide layer, whose lines fell in
+/// the same few L1 sets: on the 2.0 GHz Xeon here `[512×3232]·[3232×512]` went from 31–42
+/// to 48–53 GFLOP/s on one thread (`examples/gemm_shapes.rs`, two interleaved rounds; the
+/// machine's AVX-512 FMA peak measured 48–72 GFLOP/s, one 512-bit FMA port). For `A · op(B)`
+/// the packed kernel, which reads `A` in place, stays faster (packing `A` costs as much as the
+/// product when `op(B)` has only a few panels).
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+fn blocked_sgemm(
+    ta: bool,
+    tb: bool,
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[f32],
+    acc: bool,
+    c: &mut [f32],
+) {
+    let lda = if ta { m } else { k };
+    let ldb = if tb { k } else { n };
+    let g = Blocked {
+        ta,
+        tb,
+        m,
+        n,
+        k,
+        a: SendPtr(a.as_ptr() as *mut f32),
+        lda,
+        b: SendPtr(b.as_ptr() as *mut f32),
+        ldb,
+        acc,
+        c: SendPtr(c.as_mut_ptr()),
+        ldc: n,
     };
-    if m * n * k >= PAR_MIN_MACS && pool::can_fork() {
-        if m >= 24 {
-            let m0 = (m / 2).div_ceil(4) * 4;
-            pool::join(|| run(0, m0, 0, n), || run(m0, m, 0, n));
-            return;
+    // SAFETY: `sgemm` checked the slices against the shapes, AVX-512F is present, and the
+    // halves of a split write disjoint blocks of C.
+    unsafe {
+        if m * n * k >= PAR_MIN_MACS && pool::can_fork() {
+            if m >= 48 {
+                let m0 = (m / 2).div_ceil(12) * 12;
+                let (top, bot) = g.split_rows(m0);
+                pool::join(move || top.run(), move || bot.run());
+                return;
+            }
+            if n >= 64 {
+                let n0 = (n / 2).div_ceil(32) * 32;
+                let (left, right) = g.split_cols(n0);
+                pool::join(move || left.run(), move || right.run());
+                return;
+            }
         }
-        if n >= 32 {
-            let n0 = (n / 2).div_ceil(16) * 16;
-            pool::join(|| run(0, m, 0, n0), || run(0, m, n0, n));
-            return;
-        }
+        g.run();
     }
-    run(0, m, 0, n);
 }
 
-/// Rows of `A` (the reduction) one pass of [`tn_avx512`] covers before moving to the next
-/// tile: a block of both operands then stays in L2.
+/// One product of [`blocked_sgemm`] on strided operands: `op(A)[i, p]` is `a[i·lda + p]`
+/// (or `a[p·lda + i]` when `ta`), `op(B)[p, j]` is `b[p·ldb + j]` (or `b[j·ldb + p]` when
+/// `tb`), `C[i, j]` is `c[i·ldc + j]`.
 #[cfg(target_arch = "x86_64")]
-const TN_KC: usize = 256;
-
-/// The block `C[i0..i1, j0..j1]` of [`tn_sgemm`].
-///
-/// # Safety
-/// AVX-512F must be available; `a`, `b`, `c` must hold `k·m`, `k·n`, `m·n` values and no
-/// other thread may write `C[i0..i1, j0..j1]`.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn tn_avx512(
+#[derive(Clone, Copy)]
+struct Blocked {
+    ta: bool,
+    tb: bool,
     m: usize,
     n: usize,
     k: usize,
     a: SendPtr,
+    lda: usize,
     b: SendPtr,
+    ldb: usize,
     acc: bool,
     c: SendPtr,
-    i0: usize,
-    i1: usize,
-    j0: usize,
-    j1: usize,
-) {
-    let mut k0 = 0;
-    while k0 < k {
-        let kc = (k - k0).min(TN_KC);
-        let add = acc || k0 > 0;
-        let (ab, bb) = (a.0.add(k0 * m), b.0.add(k0 * n));
-        let mut i = i0;
-        while i < i1 {
-            let mr = if i1 - i >= 12 { 12 } else { 4 };
-            let mut j = j0;
-            while j < j1 {
-                let two = j1 - j > PANEL;
-                match (mr, two) {
-                    (12, true) => tn_tile::<12, 2>(m, n, kc, ab, bb, c.0, i, i1, j, j1, add),
-                    (12, false) => tn_tile::<12, 1>(m, n, kc, ab, bb, c.0, i, i1, j, j1, add),
-                    (_, true) => tn_tile::<4, 2>(m, n, kc, ab, bb, c.0, i, i1, j, j1, add),
-                    (_, false) => tn_tile::<4, 1>(m, n, kc, ab, bb, c.0, i, i1, j, j1, add),
-                }
-                j += if two { 2 * PANEL } else { PANEL };
+    ldc: usize,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Blocked {
+    /// Rows `..m0` and `m0..` of `C`.
+    fn split_rows(self, m0: usize) -> (Blocked, Blocked) {
+        let mut top = self;
+        top.m = m0;
+        let mut bot = self;
+        bot.m = self.m - m0;
+        let off = if self.ta { m0 } else { m0 * self.lda };
+        bot.a = SendPtr(self.a.0.wrapping_add(off));
+        bot.c = SendPtr(self.c.0.wrapping_add(m0 * self.ldc));
+        (top, bot)
+    }
+
+    /// Columns `..n0` and `n0..` of `C`.
+    fn split_cols(self, n0: usize) -> (Blocked, Blocked) {
+        let mut left = self;
+        left.n = n0;
+        let mut right = self;
+        right.n = self.n - n0;
+        let off = if self.tb { n0 * self.ldb } else { n0 };
+        right.b = SendPtr(self.b.0.wrapping_add(off));
+        right.c = SendPtr(self.c.0.wrapping_add(n0));
+        (left, right)
+    }
+
+    /// # Safety
+    /// AVX-512F must be available and the strides must describe valid matrices, `c` uniquely
+    /// written by this call.
+    unsafe fn run(self) {
+        BPACK.with(|buf| {
+            let mut buf = buf.borrow_mut();
+            let len = self.n.div_ceil(PANEL) * PANEL * KC.min(self.k);
+            if buf.len() < len {
+                buf.resize(len, 0.0);
             }
-            i += mr;
-        }
-        k0 += kc;
+            blocked_avx512(self, &mut buf[..len]);
+        })
     }
 }
 
-/// One `MR × NP·16` tile of [`tn_avx512`] over `kc` reduction rows; rows past `i1` repeat the
-/// last row and columns past `j1` are masked.
+/// The blocked product (see [`blocked_sgemm`]) with `bpack` holding `⌈n/16⌉·16·min(KC, k)`
+/// values.
 ///
 /// # Safety
-/// As [`tn_avx512`].
+/// As [`Blocked::run`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn blocked_avx512(g: Blocked, bpack: &mut [f32]) {
+    let np = g.n.div_ceil(PANEL);
+    let mut apack = [0f32; 12 * KC];
+    let mut pc = 0;
+    while pc < g.k {
+        let kc = (g.k - pc).min(KC);
+        pack_b_block(&g, pc, kc, bpack);
+        let add = g.acc || pc > 0;
+        let mut i = 0;
+        while i < g.m {
+            let left = g.m - i;
+            let mr = if left > 8 {
+                12
+            } else if left > 4 {
+                8
+            } else {
+                4
+            };
+            let rows = left.min(mr);
+            pack_a_block(&g, i, rows, mr, pc, kc, &mut apack);
+            let mut p = 0;
+            while p < np {
+                let two = p + 2 <= np;
+                let bp = bpack.as_ptr().add(p * PANEL * kc);
+                match (mr, two) {
+                    (12, true) => btile::<12, 2>(&g, kc, &apack, bp, i, rows, p, add),
+                    (12, false) => btile::<12, 1>(&g, kc, &apack, bp, i, rows, p, add),
+                    (8, true) => btile::<8, 2>(&g, kc, &apack, bp, i, rows, p, add),
+                    (8, false) => btile::<8, 1>(&g, kc, &apack, bp, i, rows, p, add),
+                    (_, true) => btile::<4, 2>(&g, kc, &apack, bp, i, rows, p, add),
+                    (_, false) => btile::<4, 1>(&g, kc, &apack, bp, i, rows, p, add),
+                }
+                p += if two { 2 } else { 1 };
+            }
+            i += mr;
+        }
+        pc += kc;
+    }
+}
+
+/// Packs `op(B)[pc..pc+kc, ..n]` into panels of 16 columns, `kc` rows each, zero-padded.
+///
+/// # Safety
+/// As [`Blocked::run`]; `out` holds `⌈n/16⌉·16·kc` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn pack_b_block(g: &Blocked, pc: usize, kc: usize, out: &mut [f32]) {
+    for (p, panel) in out[..g.n.div_ceil(PANEL) * PANEL * kc]
+        .chunks_exact_mut(PANEL * kc)
+        .enumerate()
+    {
+        let j = p * PANEL;
+        let cols = (g.n - j).min(PANEL);
+        if g.tb {
+            if cols < PANEL {
+                panel.fill(0.0);
+            }
+            for cc in 0..cols {
+                let src = std::slice::from_raw_parts(g.b.0.add((j + cc) * g.ldb + pc), kc);
+                for (kk, &v) in src.iter().enumerate() {
+                    panel[kk * PANEL + cc] = v;
+                }
+            }
+        } else {
+            // masked vector copies: `copy_from_slice` of 16 values is a libc call each
+            use std::arch::x86_64::*;
+            let mask = ((1u32 << cols) - 1) as __mmask16;
+            for kk in 0..kc {
+                let v = _mm512_maskz_loadu_ps(mask, g.b.0.add((pc + kk) * g.ldb + j));
+                _mm512_storeu_ps(panel.as_mut_ptr().add(kk * PANEL), v);
+            }
+        }
+    }
+}
+
+/// Packs `op(A)[i..i+rows, pc..pc+kc]` as `kc` groups of `mr` values (rows past `rows` zero).
+///
+/// # Safety
+/// As [`Blocked::run`]; `out` holds at least `mr·kc` values.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn tn_tile<const MR: usize, const NP: usize>(
-    m: usize,
-    n: usize,
-    kc: usize,
-    a: *const f32,
-    b: *const f32,
-    c: *mut f32,
+unsafe fn pack_a_block(
+    g: &Blocked,
     i: usize,
-    i1: usize,
-    j: usize,
-    j1: usize,
+    rows: usize,
+    mr: usize,
+    pc: usize,
+    kc: usize,
+    out: &mut [f32],
+) {
+    let out = &mut out[..mr * kc];
+    if g.ta {
+        use std::arch::x86_64::*;
+        let mask = ((1u32 << rows) - 1) as __mmask16;
+        let store = ((1u32 << mr) - 1) as __mmask16;
+        for kk in 0..kc {
+            let v = _mm512_maskz_loadu_ps(mask, g.a.0.add((pc + kk) * g.lda + i));
+            _mm512_mask_storeu_ps(out.as_mut_ptr().add(kk * mr), store, v);
+        }
+    } else {
+        if rows < mr {
+            out.fill(0.0);
+        }
+        for r in 0..rows {
+            let src = std::slice::from_raw_parts(g.a.0.add((i + r) * g.lda + pc), kc);
+            for (kk, &v) in src.iter().enumerate() {
+                out[kk * mr + r] = v;
+            }
+        }
+    }
+}
+
+/// One `MR × NP·16` tile of [`blocked_avx512`] over `kc` reduction rows: rows `i..i+rows`,
+/// panels `p..p+NP` of `C` (columns past `n` masked).
+///
+/// # Safety
+/// As [`Blocked::run`]; `bp` points at panel `p` of the packed block.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn btile<const MR: usize, const NP: usize>(
+    g: &Blocked,
+    kc: usize,
+    apack: &[f32],
+    bp: *const f32,
+    i: usize,
+    rows: usize,
+    p: usize,
     add: bool,
 ) {
     use std::arch::x86_64::*;
-    let rows: [usize; MR] = std::array::from_fn(|r| (i + r).min(i1 - 1));
-    let masks: [__mmask16; NP] = std::array::from_fn(|q| {
-        let cols = (j1 - j).saturating_sub(q * PANEL).min(PANEL);
-        ((1u32 << cols) - 1) as __mmask16
-    });
+    let ap = apack.as_ptr();
     let mut accs = [[_mm512_setzero_ps(); NP]; MR];
     for kk in 0..kc {
-        let brow = b.add(kk * n + j);
         let mut bv = [_mm512_setzero_ps(); NP];
-        for q in 0..NP {
-            bv[q] = _mm512_maskz_loadu_ps(masks[q], brow.add(q * PANEL));
+        for (q, v) in bv.iter_mut().enumerate() {
+            *v = _mm512_loadu_ps(bp.add(q * PANEL * kc + kk * PANEL));
         }
-        let arow = a.add(kk * m);
+        let arow = ap.add(kk * MR);
         for r in 0..MR {
-            let av = _mm512_set1_ps(*arow.add(rows[r]));
+            let av = _mm512_set1_ps(*arow.add(r));
             for q in 0..NP {
                 accs[r][q] = _mm512_fmadd_ps(av, bv[q], accs[r][q]);
             }
         }
     }
-    for (r, acc_r) in accs.iter().enumerate() {
-        if i + r >= i1 {
-            break;
-        }
-        for q in 0..NP {
-            let dst = c.add((i + r) * n + j + q * PANEL);
-            let v = if add {
-                _mm512_add_ps(acc_r[q], _mm512_maskz_loadu_ps(masks[q], dst))
+    for (r, acc_r) in accs.iter().enumerate().take(rows) {
+        for (q, v) in acc_r.iter().enumerate() {
+            let j = (p + q) * PANEL;
+            if j >= g.n {
+                break;
+            }
+            let cols = (g.n - j).min(PANEL);
+            let mask = if cols == PANEL {
+                0xffff
             } else {
-                acc_r[q]
+                ((1u32 << cols) - 1) as __mmask16
             };
-            _mm512_mask_storeu_ps(dst, masks[q], v);
+            let dst = g.c.0.add((i + r) * g.ldc + j);
+            let v = if add {
+                _mm512_add_ps(*v, _mm512_maskz_loadu_ps(mask, dst))
+            } else {
+                *v
+            };
+            _mm512_mask_storeu_ps(dst, mask, v);
         }
     }
 }
@@ -1045,8 +1212,8 @@ mod tests {
 
     #[test]
     fn all_transposes_match_naive() {
-        // narrow outputs (n ≤ 4) take the dot-product kernel, short reductions the packed one; the
-        // last two shapes take the k-split and m-split parallel paths
+        // narrow outputs (n ≤ 4) take the dot-product kernel, short reductions the packed one;
+        // (48, 40, 20 000) and (1100, 72, 440) take the parallel paths
         for &(m, n, k) in &[
             (3, 5, 7),
             (20, 9, 33),
@@ -1058,6 +1225,10 @@ mod tests {
             (9, 20, 1),
             (48, 40, 20_000),
             (1100, 72, 440),
+            // reductions across the blocked kernel's 256-row blocks, ragged rows and panels
+            (13, 35, 257),
+            (30, 40, 600),
+            (605, 17, 300),
         ] {
             let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 - 3.0).collect();
             let b: Vec<f32> = (0..k * n).map(|i| (i % 5) as f32 * 0.5 - 1.0).collect();

@@ -26,6 +26,8 @@ pub struct E3b {
     cinv: Vec<f64>,
     u: Vec<f64>,
     scratch: MlpScratch,
+    /// Embeddings of the rows of one [`E3b::bonus_rows`] call.
+    psi: Vec<f32>,
     mask: Vec<f32>,
 }
 
@@ -87,6 +89,7 @@ impl E3b {
             cinv: vec![0.0; embed * embed],
             u: vec![0.0; embed],
             scratch: MlpScratch::default(),
+            psi: Vec::new(),
             mask: Vec::new(),
         };
         e.reset();
@@ -132,19 +135,27 @@ impl E3b {
 
     /// The bonus of one observation row: embeds it, then [`E3b::bonus_of_embedding`].
     pub fn bonus(&mut self, x: &[f32]) -> f32 {
+        let mut out = [0.0];
+        self.bonus_rows(x, 1, &mut out);
+        out[0]
+    }
+
+    /// [`E3b::bonus`] of the `rows` rows of `x: [rows, inp]` in order (each row's bonus sees
+    /// the rows before it in `C`), into `out[..rows]`: one batched forward of the encoder,
+    /// then the sequential Sherman–Morrison updates.
+    pub fn bonus_rows(&mut self, x: &[f32], rows: usize, out: &mut [f32]) {
         let mut s = std::mem::take(&mut self.scratch);
+        let mut psi_buf = std::mem::take(&mut self.psi);
         let k = self.embed();
-        let psi = forward_into(&self.params, &self.encoder, x, &mut s);
-        let mut buf = [0.0f32; 256];
-        let b = if k <= 256 {
-            buf[..k].copy_from_slice(psi);
-            self.bonus_of_embedding(&buf[..k])
-        } else {
-            let v = psi.to_vec();
-            self.bonus_of_embedding(&v)
-        };
+        let inp = self.encoder.layers[0].inp;
+        let psi = forward_into(&self.params, &self.encoder, &x[..rows * inp], rows, &mut s);
+        psi_buf.clear();
+        psi_buf.extend_from_slice(psi);
+        for (r, o) in out[..rows].iter_mut().enumerate() {
+            *o = self.bonus_of_embedding(&psi_buf[r * k..(r + 1) * k]);
+        }
         self.scratch = s;
-        b
+        self.psi = psi_buf;
     }
 
     /// One Adam step of the inverse-dynamics loss: `MSE(g([ψ(s_t), ψ(s_{t+1})]), one-hot a_t)`

@@ -75,6 +75,9 @@ pub struct IntrinsicSet {
     layout: EpisodeLayout,
     row: Vec<f32>,
     onehot: Vec<f32>,
+    /// One agent's observations gathered from joint rows (LIM), and per-step rewards.
+    gather: Vec<f32>,
+    step_r: Vec<f32>,
 }
 
 impl IntrinsicSet {
@@ -136,6 +139,8 @@ impl IntrinsicSet {
             layout: layout.clone(),
             row: vec![0.0; layout.joint_obs()],
             onehot: Vec::new(),
+            gather: Vec::new(),
+            step_r: Vec::new(),
         }))
     }
 
@@ -180,6 +185,44 @@ impl IntrinsicSet {
         } else {
             for (i, m) in self.modules.iter_mut().enumerate() {
                 out[i] = m.reward(&next_obs[i * stride..]);
+            }
+        }
+    }
+
+    /// The rewards of steps `from..to` of an episode whose joint observations (agent after
+    /// agent, `[len + 1, Σ obs]` as [`crate::replay::EpisodeBuf::obs`] holds them) are
+    /// `ep_obs`: step `s` is the transition into row `s + 1`, and its rewards go to
+    /// `out[s·N..(s+1)·N]`. The same rewards as [`IntrinsicSet::rewards`] called step by step
+    /// (up to float rounding), with the networks run once on all the rows: rewards are
+    /// still those of the networks at collection time as long as no training step falls
+    /// inside `from..to` (the trainer computes them before every update).
+    pub fn rewards_steps(&mut self, ep_obs: &[f32], from: usize, to: usize, out: &mut [f32]) {
+        if to <= from {
+            return;
+        }
+        let (n, j) = (self.layout.n_agents, self.layout.joint_obs());
+        let rows = to - from;
+        self.step_r.resize(rows, 0.0);
+        if self.joint {
+            let xs = &ep_obs[(from + 1) * j..(to + 1) * j];
+            self.modules[0].rewards_rows(xs, rows, &mut self.step_r);
+            for (s, &r) in self.step_r.iter().enumerate() {
+                out[(from + s) * n..(from + s + 1) * n].fill(r);
+            }
+        } else {
+            let mut off = 0;
+            for i in 0..n {
+                let d = self.layout.obs_dims[i];
+                self.gather.clear();
+                for s in from + 1..=to {
+                    self.gather
+                        .extend_from_slice(&ep_obs[s * j + off..s * j + off + d]);
+                }
+                self.modules[i].rewards_rows(&self.gather, rows, &mut self.step_r);
+                for (s, &r) in self.step_r.iter().enumerate() {
+                    out[(from + s) * n + i] = r;
+                }
+                off += d;
             }
         }
     }

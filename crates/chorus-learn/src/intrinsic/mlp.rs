@@ -35,17 +35,27 @@ pub fn authors_mlp(
     )
 }
 
-/// Scratch for [`forward_into`]: two ping-pong rows as wide as the widest layer.
+/// Scratch for [`forward_into`]: two ping-pong buffers as wide as the widest layer times the
+/// rows of the largest batch seen.
 #[derive(Clone, Debug, Default)]
 pub struct MlpScratch {
     a: Vec<f32>,
     b: Vec<f32>,
 }
 
-/// Forward of one input row; returns the output row (inside `s`). Allocates nothing after
-/// the first call.
-pub fn forward_into<'s>(p: &Params, mlp: &Mlp, x: &[f32], s: &'s mut MlpScratch) -> &'s [f32] {
-    let width = mlp.layers.iter().map(|l| l.out).max().unwrap_or(0);
+/// Forward of `rows` input rows (`x: [rows, inp]`); returns the output rows (inside `s`).
+/// Allocates nothing once `s` has seen a batch this large. One row at a time is a
+/// memory-bound matrix-vector product per layer; a whole episode's rows at once is a GEMM
+/// that reads each weight once, which is why collection batches its rewards
+/// ([`super::Novelty::rewards_rows`]).
+pub fn forward_into<'s>(
+    p: &Params,
+    mlp: &Mlp,
+    x: &[f32],
+    rows: usize,
+    s: &'s mut MlpScratch,
+) -> &'s [f32] {
+    let width = mlp.layers.iter().map(|l| l.out).max().unwrap_or(0) * rows;
     if s.a.len() < width {
         s.a.resize(width, 0.0);
         s.b.resize(width, 0.0);
@@ -54,18 +64,19 @@ pub fn forward_into<'s>(p: &Params, mlp: &Mlp, x: &[f32], s: &'s mut MlpScratch)
     let mut src_is_a = false;
     for (k, l) in mlp.layers.iter().enumerate() {
         let act = if k + 1 == n { mlp.out_act } else { mlp.act };
+        let (i, o) = (rows * l.inp, rows * l.out);
         if k == 0 {
-            linear_into(p, l, &x[..l.inp], &mut s.a[..l.out], act);
+            linear_into(p, l, &x[..i], &mut s.a[..o], act);
             src_is_a = true;
         } else if src_is_a {
-            linear_into(p, l, &s.a[..l.inp], &mut s.b[..l.out], act);
+            linear_into(p, l, &s.a[..i], &mut s.b[..o], act);
             src_is_a = false;
         } else {
-            linear_into(p, l, &s.b[..l.inp], &mut s.a[..l.out], act);
+            linear_into(p, l, &s.b[..i], &mut s.a[..o], act);
             src_is_a = true;
         }
     }
-    let out = mlp.layers.last().map_or(0, |l| l.out);
+    let out = rows * mlp.layers.last().map_or(0, |l| l.out);
     if src_is_a {
         &s.a[..out]
     } else {

@@ -119,6 +119,9 @@ pub struct Novelty {
     visited: HashSet<u64>,
     inp: usize,
     act_dim: usize,
+    /// Per-row novelties and bonuses of one [`Novelty::rewards_rows`] call.
+    nov: Vec<f32>,
+    bon: Vec<f32>,
 }
 
 /// Serialisable state of a [`Novelty`] module.
@@ -213,6 +216,8 @@ impl Novelty {
             visited: HashSet::with_capacity(1024),
             inp,
             act_dim,
+            nov: Vec::new(),
+            bon: Vec::new(),
         })
     }
 
@@ -248,40 +253,55 @@ impl Novelty {
 
     /// The reward of the transition into `x_next`.
     pub fn reward(&mut self, x_next: &[f32]) -> f32 {
-        let x = &x_next[..self.inp];
-        let first_visit = self.visited.insert(hash_row(x));
-        let nov = self.rnd.as_mut().map(|r| r.novelty(x));
-        let b = self.e3b.as_mut().map(|e| e.bonus(x));
-        let llec = |s: &mut Self, nov: f32| {
-            let r = (nov - s.alpha * s.last_nov).max(0.0);
-            s.last_nov = nov;
-            r
-        };
-        match self.kind {
-            RewardKind::Rnd => nov.unwrap_or(0.0),
-            RewardKind::NovelD { gate } => {
-                let r = llec(self, nov.unwrap_or(0.0));
-                if gate && !first_visit {
-                    0.0
-                } else {
-                    r
-                }
-            }
-            RewardKind::E3b => b.unwrap_or(0.0),
-            RewardKind::DoubleTimescale { llec: l, eec } => {
-                let f1 = if l {
-                    llec(self, nov.unwrap_or(0.0))
-                } else {
-                    1.0
-                };
-                let f2 = if eec {
-                    (2.0 * b.unwrap_or(0.0)).max(0.0).sqrt()
-                } else {
-                    1.0
-                };
-                f1 * f2
-            }
+        let mut out = [0.0];
+        self.rewards_rows(&x_next[..self.inp], 1, &mut out);
+        out[0]
+    }
+
+    /// [`Novelty::reward`] of `rows` consecutive transitions, into the rows of
+    /// `xs: [rows, inp]`, written to `out[..rows]`: the same rewards as `rows` calls of
+    /// [`Novelty::reward`] (up to float rounding of the batched products), with one batched
+    /// forward per network instead of one matrix-vector product per row and layer.
+    pub fn rewards_rows(&mut self, xs: &[f32], rows: usize, out: &mut [f32]) {
+        let inp = self.inp;
+        let mut nov = std::mem::take(&mut self.nov);
+        let mut bon = std::mem::take(&mut self.bon);
+        nov.resize(rows, 0.0);
+        bon.resize(rows, 0.0);
+        if let Some(r) = &mut self.rnd {
+            r.novelty_rows(xs, rows, &mut nov);
         }
+        if let Some(e) = &mut self.e3b {
+            e.bonus_rows(xs, rows, &mut bon);
+        }
+        for (j, o) in out[..rows].iter_mut().enumerate() {
+            let first_visit = self.visited.insert(hash_row(&xs[j * inp..(j + 1) * inp]));
+            let (nov, b) = (nov[j], bon[j]);
+            let llec = |s: &mut Self| {
+                let r = (nov - s.alpha * s.last_nov).max(0.0);
+                s.last_nov = nov;
+                r
+            };
+            *o = match self.kind {
+                RewardKind::Rnd => nov,
+                RewardKind::NovelD { gate } => {
+                    let r = llec(self);
+                    if gate && !first_visit {
+                        0.0
+                    } else {
+                        r
+                    }
+                }
+                RewardKind::E3b => b,
+                RewardKind::DoubleTimescale { llec: l, eec } => {
+                    let f1 = if l { llec(self) } else { 1.0 };
+                    let f2 = if eec { (2.0 * b).max(0.0).sqrt() } else { 1.0 };
+                    f1 * f2
+                }
+            };
+        }
+        self.nov = nov;
+        self.bon = bon;
     }
 
     /// Trains the networks on a replay batch: `obs: [T+1, B, inp]` with `obs_mask: [T+1, B]`,

@@ -86,13 +86,28 @@ impl Rnd {
 
     /// `RND(s) = ‖φ(s) − φ'(s)‖₂` (eq. 4.1) of one input row.
     pub fn novelty(&mut self, x: &[f32]) -> f32 {
-        let t = forward_into(&self.target_params, &self.target, x, &mut self.s1);
-        let p = forward_into(&self.params, &self.predictor, x, &mut self.s2);
-        t.iter()
-            .zip(p)
-            .map(|(a, b)| (a - b) * (a - b))
-            .sum::<f32>()
-            .sqrt()
+        let mut out = [0.0];
+        self.novelty_rows(x, 1, &mut out);
+        out[0]
+    }
+
+    /// [`Rnd::novelty`] of each of the `rows` rows of `x: [rows, inp]` into `out[..rows]`,
+    /// through one batched forward of each network.
+    pub fn novelty_rows(&mut self, x: &[f32], rows: usize, out: &mut [f32]) {
+        let inp = self.predictor.layers[0].inp;
+        let e = self.predictor.layers.last().map_or(0, |l| l.out);
+        let x = &x[..rows * inp];
+        let t = forward_into(&self.target_params, &self.target, x, rows, &mut self.s1);
+        let p = forward_into(&self.params, &self.predictor, x, rows, &mut self.s2);
+        for (r, o) in out[..rows].iter_mut().enumerate() {
+            let (tr, pr) = (&t[r * e..(r + 1) * e], &p[r * e..(r + 1) * e]);
+            *o = tr
+                .iter()
+                .zip(pr)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f32>()
+                .sqrt();
+        }
     }
 
     /// One Adam step on the mean squared distillation error over the rows of `x: [R, inp]`
