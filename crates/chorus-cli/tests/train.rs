@@ -367,3 +367,32 @@ name = "qmix+jim"
     let e = fails(&["experiment", "no-such-experiment"]);
     assert!(e.contains("no-such-experiment"), "{e}");
 }
+
+#[test]
+fn one_thread_and_two_give_the_same_csvs() {
+    // with a second core the learner and the intrinsic modules update side by side; the
+    // numbers must not depend on it (LIM: several modules, e2s-noveld: RND and E3B)
+    let d = scratch("threads");
+    let cfg = repo_config("climbing.toml");
+    let extra = [
+        "--set",
+        "run.frames=3000",
+        "--set",
+        "run.checkpoint_every=0",
+        "--set",
+        "algo.intrinsic_mode=local",
+    ];
+    let mut csvs = Vec::new();
+    for threads in ["1", "2"] {
+        let out = d.join(format!("t{threads}"));
+        let o = Command::new(env!("CARGO_BIN_EXE_chorus"))
+            .args(train_args(&cfg, out.to_str().unwrap(), &extra))
+            .env("CHORUS_NN_THREADS", threads)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        csvs.push((read(&out.join("episodes.csv")), read(&out.join("eval.csv"))));
+    }
+    assert!(csvs[0].0.lines().count() > 50, "too few episodes");
+    assert_eq!(csvs[0], csvs[1], "CSVs depend on the thread count");
+}

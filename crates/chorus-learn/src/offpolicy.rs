@@ -345,11 +345,28 @@ impl OffPolicyTrainer {
         self.replay
             .sample(self.batch_size, beta, &mut self.rng, &mut self.sample);
         self.replay.fill(&self.sample, &mut self.batch);
-        let stats = self.learner.train(&self.batch, self.beta)?;
+        // The learner's step and the intrinsic modules' step read the same batch and touch
+        // disjoint state (the rewards they learn from were stored at collection), so with a
+        // second core they run side by side; each side is sequential and the numbers are the
+        // same as one after the other (`CHORUS_NN_THREADS=1`).
+        let (learner, intrinsic, batch, beta) = (
+            &mut self.learner,
+            &mut self.intrinsic,
+            &self.batch,
+            self.beta,
+        );
+        let (stats, int_loss) = match intrinsic {
+            Some(m) => {
+                let (s, l) =
+                    chorus_nn::pool::join(|| learner.train(batch, beta), || m.train(batch));
+                (s?, Some(l?))
+            }
+            None => (learner.train(batch, beta)?, None),
+        };
         self.replay
             .update_priorities(&self.sample.slots, &self.learner.abs_td, &self.batch.mask);
-        if let Some(m) = &mut self.intrinsic {
-            self.last_intrinsic_loss = Some(m.train(&self.batch)?);
+        if int_loss.is_some() {
+            self.last_intrinsic_loss = int_loss;
         }
         self.last_update = Some(stats);
         self.update_seconds += started.elapsed().as_secs_f64();
