@@ -17,6 +17,10 @@ use crate::replay::{Batch, EpisodeBuf, EpisodeLayout, EpisodeReplay, Sample, Sam
 use crate::schedule::LinearSchedule;
 use crate::value::{Mixing, QLearner, QLearnerState, QmixConfig, UpdateStats, ValueConfig};
 
+/// Largest ratio of intrinsic to learner update flops at which the two updates run side by
+/// side on a second core (climbing JIM: 1.7; placement JIM: 18, left to split its own GEMMs).
+const OVERLAP_MAX_RATIO: f64 = 4.0;
+
 /// Everything that defines a value-based run.
 #[derive(Clone, Debug, PartialEq)]
 pub struct OffPolicySetup {
@@ -99,6 +103,8 @@ pub struct OffPolicyTrainer {
     frames_per_update: usize,
     batch_size: usize,
     beta: f32,
+    /// Whether the learner and the intrinsic modules update side by side (see `new`).
+    overlap: bool,
     obs: Vec<f32>,
     next_obs: Vec<f32>,
     rewards: Vec<f32>,
@@ -180,7 +186,15 @@ impl OffPolicyTrainer {
             v.frames_per_update
         };
         let n = spec.n_agents;
+        // Side by side only when the learner's step is a real share of the work: when the
+        // intrinsic step dominates (placement JIM: 35 of 37 GFLOP per update), its own large
+        // products split over both cores instead, which a fork around it would forbid.
+        let (t, b) = (layout.max_len, v.batch_size);
+        let overlap = intrinsic.as_ref().is_some_and(|m| {
+            m.train_flops(t, b, &setup.novelty) <= OVERLAP_MAX_RATIO * learner.update_flops(t, b)
+        });
         Ok(OffPolicyTrainer {
+            overlap,
             obs: vec![0.0; spec.obs_len()],
             next_obs: vec![0.0; spec.obs_len()],
             rewards: vec![0.0; n],
@@ -356,10 +370,14 @@ impl OffPolicyTrainer {
             self.beta,
         );
         let (stats, int_loss) = match intrinsic {
-            Some(m) => {
+            Some(m) if self.overlap => {
                 let (s, l) =
                     chorus_nn::pool::join(|| learner.train(batch, beta), || m.train(batch));
                 (s?, Some(l?))
+            }
+            Some(m) => {
+                let s = learner.train(batch, beta)?;
+                (s, Some(m.train(batch)?))
             }
             None => (learner.train(batch, beta)?, None),
         };
