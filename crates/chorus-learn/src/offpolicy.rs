@@ -313,17 +313,16 @@ impl OffPolicyTrainer {
             st.length += 1;
             std::mem::swap(&mut self.obs, &mut self.next_obs);
             let done = out.terminated || out.truncated || self.ep.len() >= self.layout.max_len;
-            let update = self.frames.is_multiple_of(self.frames_per_update as u64)
-                && self.replay.len() + usize::from(done) >= self.batch_size;
-            if done || update {
-                self.flush_intrinsic(&mut pending);
-            }
             if done {
                 st.terminated = out.terminated;
+                self.flush_intrinsic(&mut pending);
                 self.replay.push(&self.ep);
                 self.episodes += 1;
             }
-            if update {
+            if self.frames.is_multiple_of(self.frames_per_update as u64)
+                && self.replay.len() >= self.batch_size
+            {
+                self.flush_intrinsic(&mut pending); // nothing left to do if `done`
                 self.update()?;
             }
             if done {

@@ -72,7 +72,7 @@ pub fn sgemm(
     }
     #[cfg(target_arch = "x86_64")]
     if ta && alpha == 1.0 && (beta == 0.0 || beta == 1.0) && has_avx512() {
-        blocked_sgemm(ta, tb, m, n, k, a, b, beta == 1.0, c);
+        blocked_sgemm(tb, m, n, k, a, b, beta == 1.0, c);
         return;
     }
     #[cfg(target_arch = "x86_64")]
@@ -172,9 +172,9 @@ fn has_avx512() -> bool {
 #[cfg(target_arch = "x86_64")]
 const KC: usize = 256;
 
-/// `C = op(A) · op(B) (+ C)` on AVX-512, blocked as BLIS does: for each block of `KC`
-/// reduction rows, `op(B)` is packed into contiguous 16-column panels and each 12-row block
-/// of `op(A)` into a contiguous `KC × 12` strip, so the microkernel reads both operands
+/// `C = Aᵀ · op(B) (+ C)` (`A: [k, m]`) on AVX-512, blocked as BLIS does: for each block of
+/// `KC` reduction rows, `op(B)` is packed into contiguous 16-column panels and each 12-row
+/// block of `Aᵀ` into a contiguous `KC × 12` strip, so the microkernel reads both operands
 /// sequentially. [`sgemm`] sends it the weight gradients `Aᵀ · B` (`k` = batch rows), split
 /// over both cores by rows (or columns) of `C` when large. Reading those operands in place
 /// (the kernel before) walked `k` rows 2 KiB apart for a 512-wide layer, whose lines fell in
@@ -186,7 +186,6 @@ const KC: usize = 256;
 #[cfg(target_arch = "x86_64")]
 #[allow(clippy::too_many_arguments)]
 fn blocked_sgemm(
-    ta: bool,
     tb: bool,
     m: usize,
     n: usize,
@@ -196,10 +195,9 @@ fn blocked_sgemm(
     acc: bool,
     c: &mut [f32],
 ) {
-    let lda = if ta { m } else { k };
+    let lda = m;
     let ldb = if tb { k } else { n };
     let g = Blocked {
-        ta,
         tb,
         m,
         n,
@@ -233,13 +231,11 @@ fn blocked_sgemm(
     }
 }
 
-/// One product of [`blocked_sgemm`] on strided operands: `op(A)[i, p]` is `a[i·lda + p]`
-/// (or `a[p·lda + i]` when `ta`), `op(B)[p, j]` is `b[p·ldb + j]` (or `b[j·ldb + p]` when
-/// `tb`), `C[i, j]` is `c[i·ldc + j]`.
+/// One product of [`blocked_sgemm`] on strided operands: `Aᵀ[i, p]` is `a[p·lda + i]`,
+/// `op(B)[p, j]` is `b[p·ldb + j]` (or `b[j·ldb + p]` when `tb`), `C[i, j]` is `c[i·ldc + j]`.
 #[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy)]
 struct Blocked {
-    ta: bool,
     tb: bool,
     m: usize,
     n: usize,
@@ -261,8 +257,7 @@ impl Blocked {
         top.m = m0;
         let mut bot = self;
         bot.m = self.m - m0;
-        let off = if self.ta { m0 } else { m0 * self.lda };
-        bot.a = SendPtr(self.a.0.wrapping_add(off));
+        bot.a = SendPtr(self.a.0.wrapping_add(m0));
         bot.c = SendPtr(self.c.0.wrapping_add(m0 * self.ldc));
         (top, bot)
     }
@@ -376,7 +371,8 @@ unsafe fn pack_b_block(g: &Blocked, pc: usize, kc: usize, out: &mut [f32]) {
     }
 }
 
-/// Packs `op(A)[i..i+rows, pc..pc+kc]` as `kc` groups of `mr` values (rows past `rows` zero).
+/// Packs `Aᵀ[i..i+rows, pc..pc+kc]` (contiguous `rows` values of each row of `A`) as `kc` groups
+/// of `mr` values (rows past `rows` zero).
 ///
 /// # Safety
 /// As [`Blocked::run`]; `out` holds at least `mr·kc` values.
@@ -393,24 +389,12 @@ unsafe fn pack_a_block(
     out: &mut [f32],
 ) {
     let out = &mut out[..mr * kc];
-    if g.ta {
-        use std::arch::x86_64::*;
-        let mask = ((1u32 << rows) - 1) as __mmask16;
-        let store = ((1u32 << mr) - 1) as __mmask16;
-        for kk in 0..kc {
-            let v = _mm512_maskz_loadu_ps(mask, g.a.0.add((pc + kk) * g.lda + i));
-            _mm512_mask_storeu_ps(out.as_mut_ptr().add(kk * mr), store, v);
-        }
-    } else {
-        if rows < mr {
-            out.fill(0.0);
-        }
-        for r in 0..rows {
-            let src = std::slice::from_raw_parts(g.a.0.add((i + r) * g.lda + pc), kc);
-            for (kk, &v) in src.iter().enumerate() {
-                out[kk * mr + r] = v;
-            }
-        }
+    use std::arch::x86_64::*;
+    let mask = ((1u32 << rows) - 1) as __mmask16;
+    let store = ((1u32 << mr) - 1) as __mmask16;
+    for kk in 0..kc {
+        let v = _mm512_maskz_loadu_ps(mask, g.a.0.add((pc + kk) * g.lda + i));
+        _mm512_mask_storeu_ps(out.as_mut_ptr().add(kk * mr), store, v);
     }
 }
 
