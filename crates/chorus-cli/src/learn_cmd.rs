@@ -184,34 +184,38 @@ pub fn render(a: &RenderRunArgs) -> Result<()> {
     let mut obs = vec![0.0; spec.obs_len()];
     let mut rewards = vec![0.0; spec.n_agents];
     let mut actions = vec![0; spec.n_agents];
-    let mut rng = chorus_rng::Rng::new(0);
     env.reset(a.seed, &mut obs);
-    trainer.learner.begin_episode();
+    trainer.begin_episode();
     let mut frames = Vec::new();
-    let caption = |env: &dyn Env, t: usize, r: f32, ret: f64| {
+    let caption = |env: &dyn Env, t: usize, r: f32, ret: f64, msgs: &[String]| {
         let f = env.render();
         let scale = if f.width >= 360 { 2 } else { 1 };
-        f.with_caption(
-            &[
-                format!("{} {}", info.algorithm, info.setting),
-                format!("T {t}  R {r:.2}  RET {ret:.2}"),
-            ],
-            scale,
-        )
+        let mut lines = vec![
+            format!("{} {}", info.algorithm, info.setting),
+            format!("T {t}  R {r:.2}  RET {ret:.2}"),
+        ];
+        // each agent's message, as words (language agents)
+        lines.extend(msgs.iter().enumerate().map(|(i, m)| {
+            let m = if m.is_empty() { "-" } else { m.as_str() };
+            format!("A{i}: {}", m.to_uppercase())
+        }));
+        f.with_caption(&lines, scale)
     };
-    frames.push(caption(env.as_ref(), 0, 0.0, 0.0));
-    let mut ret = 0.0;
-    for t in 1..=spec.max_steps {
-        trainer
-            .learner
-            .act(&obs, spec.obs_stride, 0.0, &mut rng, &mut actions);
+    // each frame shows a state with the messages the agents send in it
+    let (mut ret, mut r) = (0.0, 0.0);
+    let mut msgs = Vec::new();
+    for t in 0..spec.max_steps {
+        msgs = trainer.act_greedy_messages(&obs, spec.obs_stride, &mut actions);
+        frames.push(caption(env.as_ref(), t, r, ret, &msgs));
         let o = env.step(&actions, &mut obs, &mut rewards);
-        ret += o.team_reward as f64;
-        frames.push(caption(env.as_ref(), t, o.team_reward, ret));
+        r = o.team_reward;
+        ret += r as f64;
         if o.terminated || o.truncated {
             break;
         }
     }
+    let blank = vec![String::new(); msgs.len()];
+    frames.push(caption(env.as_ref(), frames.len(), r, ret, &blank));
     crate::image::write_gif(&frames, &a.out, a.delay_ms)?;
     out!(
         "wrote {} ({} frames, greedy return {ret:.3})",

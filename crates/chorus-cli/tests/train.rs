@@ -396,3 +396,80 @@ fn one_thread_and_two_give_the_same_csvs() {
     assert!(csvs[0].0.lines().count() > 50, "too few episodes");
     assert_eq!(csvs[0], csvs[1], "CSVs depend on the thread count");
 }
+
+/// MAPPO through the same workflow: a run stopped between rollouts resumes to the same CSVs
+/// (the environments' unfinished episodes, their generators and the recurrent states are in
+/// the checkpoint), and eval/render work on its folder.
+#[test]
+fn mappo_run_resumes_to_the_same_csvs() {
+    let d = scratch("mappo");
+    let cfg = repo_config("predator_prey.toml");
+    let args = |out: &Path| -> Vec<String> {
+        [
+            "train",
+            &cfg,
+            "--out",
+            out.to_str().unwrap(),
+            "--set",
+            "env.preset=magym-5x5",
+            "--set",
+            "run.frames=2400",
+            "--set",
+            "run.eval_every=800",
+            "--set",
+            "run.eval_episodes=2",
+            "--set",
+            "run.checkpoint_every=400",
+            "--set",
+            "mappo.n_envs=8",
+            "--set",
+            "mappo.rollout_len=50",
+            "--set",
+            "mappo.epochs=2",
+            "--set",
+            "mappo.hidden=16",
+            "--quiet",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    let a = d.join("a");
+    let aa = args(&a);
+    let out = ok(&aa.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    assert!(
+        out.lines().last().unwrap().starts_with("steps_per_s "),
+        "{out}"
+    );
+    let b = d.join("b");
+    let o = Command::new(env!("CARGO_BIN_EXE_chorus"))
+        .args(args(&b))
+        .env("CHORUS_STOP_AFTER_FRAMES", "1200")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    ok(&["train", "--resume", b.to_str().unwrap(), "--quiet"]);
+    for f in ["episodes.csv", "eval.csv"] {
+        let x = read(&a.join(f));
+        assert!(x.lines().count() > 3, "{f} too short");
+        assert_eq!(x, read(&b.join(f)), "{f} differs after stop + resume");
+    }
+    let info: serde_json::Value = serde_json::from_str(&read(&a.join("run.json"))).unwrap();
+    assert_eq!(info["algorithm"], "no-comm");
+    assert_eq!(info["config"]["mappo"]["n_envs"], 8);
+    let line = ok(&["eval", b.to_str().unwrap(), "--episodes", "3"]);
+    assert!(line.contains("3 greedy episodes"), "{line}");
+    let gif = d.join("ep.gif");
+    ok(&[
+        "render",
+        b.to_str().unwrap(),
+        "--out",
+        gif.to_str().unwrap(),
+    ]);
+    assert!(read_bytes(&gif).starts_with(b"GIF8"));
+    // MAPPO takes no intrinsic reward yet: a clear error, not a silent plain run
+    let mut bad = args(&d.join("c"));
+    bad.extend(["--set".into(), "algo.intrinsic=rnd".into()]);
+    let e = fails(&bad.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    assert!(e.contains("algo.intrinsic"), "{e}");
+}

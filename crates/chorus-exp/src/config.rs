@@ -4,8 +4,12 @@
 
 use std::path::Path;
 
+use chorus_learn::comm::language::LanguageConfig;
 use chorus_learn::intrinsic::jim::{IntrinsicAlgo, IntrinsicMode};
 use chorus_learn::intrinsic::NoveltyConfig;
+use chorus_learn::onpolicy::OnPolicySetup;
+use chorus_learn::ppo::mappo::Comm;
+use chorus_learn::ppo::MappoConfig;
 use chorus_learn::value::{Mixing, QmixConfig, ValueConfig};
 use chorus_learn::OffPolicySetup;
 use serde::{Deserialize, Serialize};
@@ -48,12 +52,52 @@ pub struct EnvConfig {
     pub config: Option<toml::Table>,
 }
 
+/// The learner of a run (`algo.name`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LearnerName {
+    /// Independent Q-learners (`[value]`).
+    Iql,
+    /// VDN (`[value]`).
+    Vdn,
+    /// QMIX (`[value]`, `[qmix]`).
+    Qmix,
+    /// MAPPO (`[mappo]`).
+    Mappo,
+}
+
+impl LearnerName {
+    /// The config name.
+    pub fn name(self) -> &'static str {
+        match self {
+            LearnerName::Iql => "iql",
+            LearnerName::Vdn => "vdn",
+            LearnerName::Qmix => "qmix",
+            LearnerName::Mappo => "mappo",
+        }
+    }
+
+    /// The value factorisation of a value-based learner (`None` for MAPPO).
+    pub fn mixing(self) -> Option<Mixing> {
+        match self {
+            LearnerName::Iql => Some(Mixing::Iql),
+            LearnerName::Vdn => Some(Mixing::Vdn),
+            LearnerName::Qmix => Some(Mixing::Qmix),
+            LearnerName::Mappo => None,
+        }
+    }
+}
+
 /// `[algo]`: which learner and which intrinsic reward.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AlgoConfig {
-    /// `qmix`, `vdn` or `iql` (`qmix`).
-    pub name: Mixing,
+    /// `qmix`, `vdn`, `iql` or `mappo` (`qmix`).
+    pub name: LearnerName,
+    /// MAPPO's communication (thesis Table 5.1): `none` (plain MAPPO), `no-comm`, `language`,
+    /// `oracle`, `emergent-continuous`, `observations`, `no-comm+language`,
+    /// `oracle+no-language` (`none`). `emergent-discrete` is not implemented yet.
+    pub comm: Comm,
     /// `none`, `rnd`, `noveld`, `e3b` or `e2s-noveld` (`none`).
     pub intrinsic: IntrinsicAlgo,
     /// `joint` (JIM), `local` (LIM), `llec` (JIM-LLEC) or `eec` (JIM-EEC) (`joint`).
@@ -66,7 +110,8 @@ pub struct AlgoConfig {
 impl Default for AlgoConfig {
     fn default() -> Self {
         AlgoConfig {
-            name: Mixing::Qmix,
+            name: LearnerName::Qmix,
+            comm: Comm::None,
             intrinsic: IntrinsicAlgo::None,
             intrinsic_mode: IntrinsicMode::Joint,
             beta: 0.1,
@@ -141,6 +186,12 @@ pub struct Config {
     /// `algo.intrinsic = "e2s-noveld"` settings (JIM, LIM and the ablations).
     #[serde(default)]
     pub e2s_noveld: NoveltyConfig,
+    /// `algo.name = "mappo"` settings.
+    #[serde(default)]
+    pub mappo: MappoConfig,
+    /// The language learner of the language variants (`algo.comm = "language"`, …).
+    #[serde(default)]
+    pub language: LanguageConfig,
 }
 
 /// How success of an episode is judged.
@@ -305,6 +356,26 @@ impl Config {
         if !(self.algo.beta >= 0.0 && self.algo.beta.is_finite()) {
             return Err(bad("algo.beta", "must be a non-negative number"));
         }
+        if self.algo.name == LearnerName::Mappo {
+            if self.algo.intrinsic != IntrinsicAlgo::None {
+                return Err(bad(
+                    "algo.intrinsic",
+                    "is not implemented for `algo.name = \"mappo\"` yet (only the value-based learners take intrinsic rewards)",
+                ));
+            }
+            self.mappo.validate().map_err(|e| ConfigError::Invalid {
+                origin: origin.into(),
+                msg: e.to_string(),
+            })?;
+            if let Err(m) = self.language.validate() {
+                return Err(ConfigError::Invalid {
+                    origin: origin.into(),
+                    msg: format!("`language`: {m}"),
+                });
+            }
+        } else if self.algo.comm != Comm::None {
+            return Err(bad("algo.comm", "needs `algo.name = \"mappo\"`"));
+        }
         Ok(())
     }
 
@@ -331,6 +402,12 @@ impl Config {
     /// The algorithm's display name as in the thesis' figures: `qmix`, `qmix+jim`, `qmix+lim`,
     /// `qmix+jim-llec`, `qmix+jim-eec`, `vdn+rnd`, `iql+noveld-local`, …
     pub fn algorithm_name(&self) -> String {
+        if self.algo.name == LearnerName::Mappo {
+            return match self.algo.comm {
+                Comm::None => "mappo".to_string(),
+                c => c.name().to_string(),
+            };
+        }
         let base = self.algo.name.name();
         let mode = self.algo.intrinsic_mode;
         match self.algo.intrinsic {
@@ -395,9 +472,21 @@ impl Config {
     }
 
     /// The learner setup.
+    /// The on-policy setup (MAPPO).
+    pub fn on_policy_setup(&self) -> OnPolicySetup {
+        OnPolicySetup {
+            mappo: self.mappo.clone(),
+            comm: self.algo.comm,
+            language: self.language.clone(),
+            frames: self.run.frames,
+            seed: self.run.seed,
+        }
+    }
+
+    /// The off-policy setup (`algo.name` must be a value-based learner).
     pub fn setup(&self) -> OffPolicySetup {
         OffPolicySetup {
-            mixing: self.algo.name,
+            mixing: self.algo.name.mixing().unwrap_or(Mixing::Qmix),
             value: self.value.clone(),
             qmix: self.qmix.clone(),
             intrinsic: self.algo.intrinsic,

@@ -42,6 +42,22 @@ pub struct ExperimentMeta {
     /// Run one job at a time on one thread (speed measurements, Fig. 4.13).
     #[serde(default)]
     pub exclusive: bool,
+    /// Statistic of the learning-curve plots: `mean-std` (default) or `median-ci95` (the
+    /// median with a 95% bootstrap confidence interval, Chapter 5's figures).
+    #[serde(default)]
+    pub statistic: Statistic,
+}
+
+/// How learning curves aggregate runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Statistic {
+    /// Mean ± standard deviation.
+    #[default]
+    #[serde(rename = "mean-std")]
+    MeanStd,
+    /// Median with a 95% percentile-bootstrap confidence interval.
+    #[serde(rename = "median-ci95")]
+    MedianCi95,
 }
 
 fn default_seeds() -> usize {
@@ -402,6 +418,44 @@ pub struct RunSummary {
     pub final_return: f64,
     /// Whether the last evaluation reached the optimum.
     pub optimal: bool,
+    /// Language agents: the exact-match ratio of their generated messages in the last
+    /// evaluation (absent for agents without a language).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub message_accuracy: Option<f64>,
+}
+
+/// The last evaluation's `message_accuracy` column, if the run has one.
+fn read_final_message_accuracy(dir: &Path) -> Option<f64> {
+    let text = fs::read_to_string(dir.join("eval.csv")).ok()?;
+    let mut lines = text.lines();
+    let col = lines
+        .next()?
+        .split(',')
+        .position(|h| h == "message_accuracy")?;
+    let last = lines.rfind(|l| !l.trim().is_empty())?;
+    last.split(',').nth(col)?.parse().ok()
+}
+
+/// `(step, message_exact)` of every update of a language run (`updates.csv`).
+fn read_message_curve(dir: &Path) -> Vec<(f64, f64)> {
+    let Ok(text) = fs::read_to_string(dir.join("updates.csv")) else {
+        return Vec::new();
+    };
+    let mut lines = text.lines();
+    let Some(col) = lines
+        .next()
+        .and_then(|h| h.split(',').position(|c| c == "message_exact"))
+    else {
+        return Vec::new();
+    };
+    lines
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let s: f64 = f.first()?.parse().ok()?;
+            let m: f64 = f.get(col)?.parse().ok()?;
+            m.is_finite().then_some((s, m))
+        })
+        .collect()
 }
 
 fn read_eval(dir: &Path) -> Vec<(f64, f64)> {
@@ -444,6 +498,8 @@ pub fn climbing_landscape(setting: &str) -> Option<(f64, usize, Vec<f64>)> {
 pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> Result<Summary> {
     let mut groups: Vec<Group> = Vec::new();
     let mut curves: BTreeMap<String, Vec<Curve>> = BTreeMap::new();
+    let mut msg_curves: BTreeMap<String, Vec<Curve>> = BTreeMap::new();
+    let median = f.experiment.statistic == Statistic::MedianCi95;
     let mut order: Vec<(String, String)> = Vec::new();
     for j in jobs {
         let key = (j.algorithm.clone(), j.setting.clone());
@@ -455,6 +511,7 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
         let mut runs = Vec::new();
         let mut speeds = Vec::new();
         let mut series = Vec::new();
+        let mut msg_series: Vec<Vec<(f64, f64)>> = Vec::new();
         for j in jobs
             .iter()
             .filter(|j| &j.algorithm == alg && &j.setting == setting)
@@ -469,23 +526,52 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
                 seed: j.seed,
                 final_return: r.final_return,
                 optimal: r.final_success_rate >= 0.5,
+                message_accuracy: read_final_message_accuracy(&j.dir),
             });
             speeds.push(r.steps_per_s);
             series.push(read_eval(&j.dir));
+            let mc = read_message_curve(&j.dir);
+            if !mc.is_empty() {
+                msg_series.push(mc);
+            }
         }
-        let grid: Vec<f64> = series
-            .iter()
-            .max_by_key(|s| s.len())
-            .map(|s| s.iter().map(|p| p.0).collect())
-            .unwrap_or_default();
-        let aligned = crate::stats::align_last(&series, &grid);
-        let (mean, std) = crate::stats::band(&aligned);
-        curves.entry(setting.clone()).or_default().push(Curve {
-            label: alg.clone(),
-            x: grid,
-            mean,
-            std,
-        });
+        let curve_of = |series: &[Vec<(f64, f64)>]| {
+            let grid: Vec<f64> = series
+                .iter()
+                .max_by_key(|s| s.len())
+                .map(|s| s.iter().map(|p| p.0).collect())
+                .unwrap_or_default();
+            let aligned = crate::stats::align_last(series, &grid);
+            if median {
+                let (m, band) = crate::stats::median_band(&aligned);
+                Curve {
+                    label: alg.clone(),
+                    x: grid,
+                    mean: m,
+                    std: Vec::new(),
+                    band,
+                }
+            } else {
+                let (mean, std) = crate::stats::band(&aligned);
+                Curve {
+                    label: alg.clone(),
+                    x: grid,
+                    mean,
+                    std,
+                    band: Vec::new(),
+                }
+            }
+        };
+        if !msg_series.is_empty() {
+            msg_curves
+                .entry(setting.clone())
+                .or_default()
+                .push(curve_of(&msg_series));
+        }
+        curves
+            .entry(setting.clone())
+            .or_default()
+            .push(curve_of(&series));
         groups.push(Group {
             algorithm: alg.clone(),
             setting: setting.clone(),
@@ -530,15 +616,33 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
                 &grid,
             )?;
         }
-        md.push_str("| algorithm | runs | optimal | final return (mean ± std) | frames/s |\n|---|---|---|---|---|\n");
+        if median {
+            md.push_str("| algorithm | runs | optimal | final return (median [95% CI]) | message accuracy (median) | frames/s |\n|---|---|---|---|---|---|\n");
+        } else {
+            md.push_str("| algorithm | runs | optimal | final return (mean ± std) | frames/s |\n|---|---|---|---|---|\n");
+        }
         let mut strips = Vec::new();
         for g in summary.groups.iter().filter(|g| &g.setting == setting) {
             let finals: Vec<f64> = g.runs.iter().map(|r| r.final_return).collect();
-            let (m, s) = crate::stats::mean_std(&finals);
-            md.push_str(&format!(
-                "| {} | {} | {} | {m:.2} ± {s:.2} | {:.0} |\n",
-                g.algorithm, g.n_runs, g.n_optimal, g.steps_per_s
-            ));
+            if median {
+                let (m, lo, hi) = crate::stats::median_ci95(&finals, 1000, 0x5eed);
+                let accs: Vec<f64> = g.runs.iter().filter_map(|r| r.message_accuracy).collect();
+                let acc = if accs.is_empty() {
+                    "—".to_string()
+                } else {
+                    format!("{:.3}", crate::stats::median(&accs))
+                };
+                md.push_str(&format!(
+                    "| {} | {} | {} | {m:.2} [{lo:.2}, {hi:.2}] | {acc} | {:.0} |\n",
+                    g.algorithm, g.n_runs, g.n_optimal, g.steps_per_s
+                ));
+            } else {
+                let (m, s) = crate::stats::mean_std(&finals);
+                md.push_str(&format!(
+                    "| {} | {} | {} | {m:.2} ± {s:.2} | {:.0} |\n",
+                    g.algorithm, g.n_runs, g.n_optimal, g.steps_per_s
+                ));
+            }
             strips.push(Strip {
                 label: g.algorithm.clone(),
                 values: finals,
@@ -551,9 +655,25 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
             &plots.join(format!("{stem}_eval.png")),
             &format!("{} — {setting}", f.experiment.figure),
             "frames",
-            "greedy return",
+            if median {
+                "greedy return (median, 95% CI)"
+            } else {
+                "greedy return (mean ± std)"
+            },
             cs,
         )?;
+        if let Some(mc) = msg_curves.get(setting) {
+            md.push_str(&format!(
+                "\n![message accuracy](plots/{stem}_messages.png)\n"
+            ));
+            plot::curves_png(
+                &plots.join(format!("{stem}_messages.png")),
+                &format!("Generated messages equal to the oracle's — {setting}"),
+                "frames",
+                "exact-match ratio (training rollouts)",
+                mc,
+            )?;
+        }
         plot::strip_png(
             &plots.join(format!("{stem}_final.png")),
             &format!("Final performance — {setting}"),

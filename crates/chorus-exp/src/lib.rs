@@ -6,3 +6,4 @@ pub mod experiment;
 pub mod plot;
 pub mod run;
 pub mod stats;
+pub mod trainer;

@@ -84,6 +84,9 @@ pub struct Curve {
     pub mean: Vec<f64>,
     /// The standard deviation at each x: as long as `x`, or empty for no band.
     pub std: Vec<f64>,
+    /// An explicit band `(low, high)` at each x (e.g. a confidence interval of the median),
+    /// drawn instead of `mean ± std` when not empty; as long as `x`.
+    pub band: Vec<(f64, f64)>,
 }
 
 impl Curve {
@@ -98,6 +101,7 @@ impl Curve {
             x: x.to_vec(),
             mean,
             std,
+            band: Vec::new(),
         }
     }
 }
@@ -312,7 +316,10 @@ pub fn curves_png(
     curves: &[Curve],
 ) -> Result<(), PlotError> {
     for c in curves {
-        if c.mean.len() != c.x.len() || !(c.std.is_empty() || c.std.len() == c.x.len()) {
+        if c.mean.len() != c.x.len()
+            || !(c.std.is_empty() || c.std.len() == c.x.len())
+            || !(c.band.is_empty() || c.band.len() == c.x.len())
+        {
             return Err(PlotError::InvalidInput(format!(
                 "curve {:?}: x, mean and std have lengths {}, {} and {} (std may be empty)",
                 c.label,
@@ -323,6 +330,15 @@ pub fn curves_png(
         }
     }
     let std_at = |c: &Curve, i: usize| c.std.get(i).copied().unwrap_or(0.0);
+    // (low, high) of the band at point i, if it has a finite one
+    let band_at = |c: &Curve, i: usize| -> Option<(f64, f64)> {
+        if let Some(&(lo, hi)) = c.band.get(i) {
+            return (lo.is_finite() && hi.is_finite()).then_some((lo, hi));
+        }
+        let s = c.std.get(i).copied()?;
+        s.is_finite()
+            .then(|| (c.mean[i] - s.abs(), c.mean[i] + s.abs()))
+    };
     let point_ok = |c: &Curve, i: usize| c.x[i].is_finite() && c.mean[i].is_finite();
     let x_range = finite_range(curves.iter().flat_map(|c| {
         (0..c.x.len())
@@ -336,7 +352,8 @@ pub fn curves_png(
                 .flat_map(move |i| {
                     let s = std_at(c, i);
                     let s = if s.is_finite() { s.abs() } else { 0.0 };
-                    [c.mean[i] - s, c.mean[i] + s]
+                    let (lo, hi) = band_at(c, i).unwrap_or((c.mean[i] - s, c.mean[i] + s));
+                    [lo.min(c.mean[i]), hi.max(c.mean[i])]
                 })
         })),
         0.05,
@@ -366,13 +383,13 @@ pub fn curves_png(
         // Bands first, so that every mean line lies on top of every band.
         for (k, c) in curves.iter().enumerate() {
             let colour = algorithm_colour(&c.label, k);
-            if c.std.is_empty() {
+            if c.std.is_empty() && c.band.is_empty() {
                 continue;
             }
-            let band_ok = |i: usize| point_ok(c, i) && c.std[i].is_finite();
+            let band_ok = |i: usize| point_ok(c, i) && band_at(c, i).is_some();
             for seg in segments(c.x.len(), band_ok) {
-                let upper = seg.clone().map(|i| (c.x[i], c.mean[i] + c.std[i].abs()));
-                let lower = seg.rev().map(|i| (c.x[i], c.mean[i] - c.std[i].abs()));
+                let upper = seg.clone().map(|i| (c.x[i], band_at(c, i).unwrap().1));
+                let lower = seg.rev().map(|i| (c.x[i], band_at(c, i).unwrap().0));
                 let polygon: Vec<(f64, f64)> = upper.chain(lower).collect();
                 chart
                     .draw_series(std::iter::once(Polygon::new(polygon, colour.mix(0.2))))

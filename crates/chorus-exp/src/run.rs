@@ -12,16 +12,21 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use chorus_env::Env;
-use chorus_learn::offpolicy::TrainerStateRef;
-use chorus_learn::{EpisodeStats, LearnError, OffPolicyTrainer, TrainerState};
+use chorus_learn::{EpisodeStats, LearnError};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Config, Success};
+use crate::trainer::{AnyState, AnyStateRef, AnyTrainer};
 
 /// Header of `episodes.csv`.
 pub const EPISODES_HEADER: &str = "step,episode,return_ext,return_int,length,success";
 /// Header of `eval.csv`.
 pub const EVAL_HEADER: &str = "step,return_mean,return_std,success_rate";
+/// Header of `eval.csv` for language agents: the exact-match ratio of their generated
+/// messages against the oracle's is added.
+pub const EVAL_HEADER_LANG: &str = "step,return_mean,return_std,success_rate,message_accuracy";
+/// Header of `updates.csv` (MAPPO runs: one row per update).
+pub const UPDATES_HEADER: &str = "step,update,episodes,return_mean,length_mean,success_rate,message_exact,message_token_accuracy,eps,actor_loss,value_loss,entropy,clip_loss,capt_loss,w_actor,w_value,w_clip,w_capt,grad_norm,clip_frac,lr_scale,sample_message";
 
 /// Bookkeeping stored with each checkpoint.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -29,6 +34,7 @@ struct Meta {
     version: u32,
     episodes_csv_len: u64,
     eval_csv_len: u64,
+    updates_csv_len: u64,
     next_eval: u64,
     next_checkpoint: u64,
     evals_done: u64,
@@ -37,16 +43,17 @@ struct Meta {
 #[derive(Serialize)]
 struct CheckpointOut<'a> {
     meta: &'a Meta,
-    trainer: TrainerStateRef<'a>,
+    trainer: AnyStateRef<'a>,
 }
 
 #[derive(Deserialize)]
 struct CheckpointIn {
     meta: Meta,
-    trainer: TrainerState,
+    trainer: AnyState,
 }
 
-const CHECKPOINT_VERSION: u32 = 1;
+/// 2: the trainer state is tagged by learner family (MAPPO added).
+const CHECKPOINT_VERSION: u32 = 2;
 
 /// What `run.json` records.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -142,22 +149,24 @@ pub fn eval_seed(run_seed: u64, index: u64, k: usize) -> u64 {
     chorus_rng::splitmix64(&mut s)
 }
 
-/// Greedy evaluation: `(mean, std, success rate)` of `episodes` episodes.
+/// Greedy evaluation: `(mean, std, success rate, mean message accuracy)` of `episodes`
+/// episodes (the accuracy is NaN for agents without a language).
 pub fn evaluate(
-    trainer: &mut OffPolicyTrainer,
+    trainer: &mut AnyTrainer,
     env: &mut dyn Env,
     run_seed: u64,
     index: u64,
     episodes: usize,
     success: Success,
-) -> (f64, f64, f64) {
+) -> (f64, f64, f64, f64) {
     let stats: Vec<EpisodeStats> = (0..episodes)
         .map(|k| trainer.evaluate(env, eval_seed(run_seed, index, k)))
         .collect();
     let rets: Vec<f64> = stats.iter().map(|s| s.return_ext).collect();
     let (m, sd) = crate::stats::mean_std(&rets);
     let sr = stats.iter().filter(|s| success.judge(s)).count() as f64 / episodes as f64;
-    (m, sd, sr)
+    let acc = stats.iter().map(|s| s.message_accuracy).sum::<f64>() / episodes as f64;
+    (m, sd, sr, acc)
 }
 
 struct Csv {
@@ -217,10 +226,9 @@ pub fn read_info(dir: &Path) -> Result<RunInfo> {
 }
 
 /// Restores the trainer of a run folder from its checkpoint (for `eval`/`render`).
-pub fn load_trainer(dir: &Path) -> Result<(RunInfo, OffPolicyTrainer)> {
+pub fn load_trainer(dir: &Path) -> Result<(RunInfo, AnyTrainer)> {
     let info = read_info(dir)?;
-    let env = make_env(&info.config)?;
-    let mut trainer = OffPolicyTrainer::new(env, &info.config.setup())?;
+    let mut trainer = crate::trainer::build(&info.config)?;
     let ck = read_checkpoint(dir)?;
     trainer.restore(ck.trainer)?;
     Ok((info, trainer))
@@ -276,10 +284,8 @@ pub fn train(
         .map_err(|m| anyhow::anyhow!("run.success: {m}"))?;
     // Everything is built before a new run's folder is created, so a bad setting leaves
     // nothing behind.
-    let env = make_env(&cfg)?;
     let mut eval_env = make_env(&cfg)?;
-    let setup = cfg.setup();
-    let mut trainer = OffPolicyTrainer::new(env, &setup)?;
+    let mut trainer = crate::trainer::build(&cfg)?;
     let info = match info {
         Some(info) => {
             fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -293,6 +299,9 @@ pub fn train(
     } else {
         cfg.run.checkpoint_every
     };
+    let lang = matches!(trainer, AnyTrainer::On(_)) && cfg.algo.comm.has_language();
+    let eval_header = if lang { EVAL_HEADER_LANG } else { EVAL_HEADER };
+    let on_policy = matches!(trainer, AnyTrainer::On(_));
     let (mut episodes_csv, mut eval_csv, mut meta) =
         if resume && dir.join("checkpoint.bin").exists() {
             let ck = read_checkpoint(dir)?;
@@ -304,7 +313,7 @@ pub fn train(
                     EPISODES_HEADER,
                     Some(m.episodes_csv_len),
                 )?,
-                Csv::open(&dir.join("eval.csv"), EVAL_HEADER, Some(m.eval_csv_len))?,
+                Csv::open(&dir.join("eval.csv"), eval_header, Some(m.eval_csv_len))?,
                 m,
             )
         } else {
@@ -313,13 +322,14 @@ pub fn train(
                 version: CHECKPOINT_VERSION,
                 episodes_csv_len: 0,
                 eval_csv_len: 0,
+                updates_csv_len: 0,
                 next_eval: cfg.run.eval_every,
                 next_checkpoint: ckpt_every,
                 evals_done: 0,
             };
             (
                 Csv::open(&dir.join("episodes.csv"), EPISODES_HEADER, None)?,
-                Csv::open(&dir.join("eval.csv"), EVAL_HEADER, None)?,
+                Csv::open(&dir.join("eval.csv"), eval_header, None)?,
                 meta,
             )
         };
@@ -350,20 +360,32 @@ pub fn train(
     let start_frames = trainer.frames();
     let started = Instant::now();
     let mut recent: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
-    let mut last_eval = (f64::NAN, 0.0, 0.0);
-    let checkpoint = |trainer: &OffPolicyTrainer,
+    let mut updates_csv = if on_policy {
+        let keep = (meta.updates_csv_len > 0).then_some(meta.updates_csv_len);
+        Some(Csv::open(&dir.join("updates.csv"), UPDATES_HEADER, keep)?)
+    } else {
+        None
+    };
+    let mut last_eval = (f64::NAN, 0.0, 0.0, f64::NAN);
+    let mut done: Vec<EpisodeStats> = Vec::new();
+    let mut shown = 20;
+    let checkpoint = |trainer: &AnyTrainer,
                       meta: &mut Meta,
                       episodes_csv: &mut Csv,
-                      eval_csv: &mut Csv|
+                      eval_csv: &mut Csv,
+                      updates_csv: &mut Option<Csv>|
      -> Result<()> {
         meta.episodes_csv_len = episodes_csv.len()?;
         meta.eval_csv_len = eval_csv.len()?;
+        if let Some(u) = updates_csv {
+            meta.updates_csv_len = u.len()?;
+        }
         let bytes = bincode::serialize(&CheckpointOut {
             meta,
             trainer: trainer.state(),
         })?;
         chorus_nn::io::write_atomic(&dir.join("checkpoint.bin"), &bytes)?;
-        chorus_nn::io::save(&trainer.learner.params, dir.join("model.safetensors"))?;
+        chorus_nn::io::save(trainer.params(), dir.join("model.safetensors"))?;
         tracing::info!(frames = trainer.frames(), "checkpoint");
         Ok(())
     };
@@ -374,8 +396,9 @@ pub fn train(
                 bail!("stopped after {stop} frames (stop_after)");
             }
         }
-        let st = match trainer.train_episode() {
-            Ok(st) => st,
+        done.clear();
+        match trainer.train_chunk(&mut done) {
+            Ok(()) => {}
             Err(e @ LearnError::NonFinite { .. }) => {
                 bar.finish_and_clear();
                 bail!(
@@ -385,27 +408,31 @@ pub fn train(
             }
             Err(e) => return Err(e.into()),
         };
-        writeln!(
-            episodes_csv.w,
-            "{},{},{},{},{},{}",
-            st.step,
-            st.episode,
-            st.return_ext,
-            st.return_int,
-            st.length,
-            success.judge(&st) as u8
-        )?;
-        recent.push_back(st.return_ext);
-        if recent.len() > 100 {
-            recent.pop_front();
+        for st in &done {
+            writeln!(
+                episodes_csv.w,
+                "{},{},{},{},{},{}",
+                st.step,
+                st.episode,
+                st.return_ext,
+                st.return_int,
+                st.length,
+                success.judge(st) as u8
+            )?;
+            recent.push_back(st.return_ext);
+            if recent.len() > 100 {
+                recent.pop_front();
+            }
+            shown += 1;
+        }
+        if let (Some(u), AnyTrainer::On(t)) = (&mut updates_csv, &trainer) {
+            write_update_row(&mut u.w, t, &done, success)?;
         }
         bar.set_position(trainer.frames());
-        if st.episode % 20 == 0 {
+        if shown >= 20 && !recent.is_empty() {
+            shown = 0;
             let m = recent.iter().sum::<f64>() / recent.len() as f64;
-            bar.set_message(format!(
-                "return(100 ep) {m:.2} eps {:.3}",
-                trainer.epsilon()
-            ));
+            bar.set_message(format!("return(100 ep) {m:.2} {}", trainer.status()));
         }
         let finished = trainer.frames() >= total;
         if trainer.frames() >= meta.next_eval || finished {
@@ -417,7 +444,7 @@ pub fn train(
                 cfg.run.eval_episodes,
                 success,
             );
-            writeln!(
+            write!(
                 eval_csv.w,
                 "{},{},{},{}",
                 trainer.frames(),
@@ -425,6 +452,10 @@ pub fn train(
                 last_eval.1,
                 last_eval.2
             )?;
+            if lang {
+                write!(eval_csv.w, ",{}", last_eval.3)?;
+            }
+            writeln!(eval_csv.w)?;
             eval_csv.w.flush()?;
             meta.evals_done += 1;
             while meta.next_eval <= trainer.frames() {
@@ -435,13 +466,20 @@ pub fn train(
             while meta.next_checkpoint <= trainer.frames() {
                 meta.next_checkpoint = meta.next_checkpoint.saturating_add(ckpt_every);
             }
-            checkpoint(&trainer, &mut meta, &mut episodes_csv, &mut eval_csv)?;
+            checkpoint(
+                &trainer,
+                &mut meta,
+                &mut episodes_csv,
+                &mut eval_csv,
+                &mut updates_csv,
+            )?;
         }
     }
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     let done_here = trainer.frames() - start_frames;
-    let flops = trainer.update_flops(cfg.novelty()) * trainer.updates_here as f64;
+    let (updates_here, update_seconds, flops_per) = trainer.update_work(&cfg);
+    let flops = flops_per * updates_here as f64;
     let result = RunResult {
         frames: trainer.frames(),
         steps_per_s: if wall > 0.0 {
@@ -450,10 +488,10 @@ pub fn train(
             0.0
         },
         wall_s: wall,
-        updates: trainer.updates_here,
-        update_s: trainer.update_seconds,
-        update_gflops: if trainer.update_seconds > 0.0 {
-            flops / trainer.update_seconds / 1e9
+        updates: updates_here,
+        update_s: update_seconds,
+        update_gflops: if update_seconds > 0.0 {
+            flops / update_seconds / 1e9
         } else {
             0.0
         },
@@ -464,6 +502,51 @@ pub fn train(
         write_json(&dir.join("result.json"), &result)?;
     }
     Ok(result)
+}
+
+/// One `updates.csv` row: the rollout's finished episodes, message accuracy, ε, every loss
+/// and its dynamic weight, and a sample of the messages as text.
+fn write_update_row(
+    w: &mut impl Write,
+    t: &chorus_learn::onpolicy::OnPolicyTrainer,
+    done: &[EpisodeStats],
+    success: Success,
+) -> Result<()> {
+    let Some(u) = t.last_update else {
+        return Ok(());
+    };
+    let k = done.len().max(1) as f64;
+    let ret = done.iter().map(|e| e.return_ext).sum::<f64>() / k;
+    let len = done.iter().map(|e| e.length as f64).sum::<f64>() / k;
+    let sr = done.iter().filter(|e| success.judge(e)).count() as f64 / k;
+    let acc = t.last_accuracy;
+    let (ex, tok) = if acc.messages > 0 {
+        (acc.exact_ratio(), acc.token_accuracy())
+    } else {
+        (f64::NAN, f64::NAN)
+    };
+    writeln!(
+        w,
+        "{},{},{},{ret},{len},{sr},{ex},{tok},{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\"",
+        t.frames(),
+        t.learner.updates(),
+        done.len(),
+        t.eps,
+        u.actor_loss,
+        u.value_loss,
+        u.entropy,
+        u.clip_loss,
+        u.capt_loss,
+        u.weights[0],
+        u.weights[1],
+        u.weights[2],
+        u.weights[3],
+        u.grad_norm,
+        u.clip_frac,
+        u.lr_scale,
+        t.sample_messages().replace('"', "'")
+    )?;
+    Ok(())
 }
 
 /// The run folders below `dir` (any depth), sorted.

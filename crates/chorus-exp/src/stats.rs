@@ -125,3 +125,40 @@ pub fn moving_average(xs: &[f64], window: usize) -> Vec<f64> {
         .map(|i| mean(&xs[(i + 1).saturating_sub(w)..=i]))
         .collect()
 }
+
+/// Median of `xs` (NaN ignored) with a 95% percentile-bootstrap confidence interval
+/// (`resamples` resamples with replacement from a fixed seed, so reports are reproducible):
+/// `(median, low, high)`; all NaN for no value, the value itself for one.
+pub fn median_ci95(xs: &[f64], resamples: usize, seed: u64) -> (f64, f64, f64) {
+    let v: Vec<f64> = xs.iter().copied().filter(|x| !x.is_nan()).collect();
+    let m = median(&v);
+    if v.len() < 2 {
+        return (m, m, m);
+    }
+    let mut rng = chorus_rng::Rng::new(seed);
+    let mut sample = vec![0.0; v.len()];
+    let meds: Vec<f64> = (0..resamples.max(1))
+        .map(|_| {
+            for s in sample.iter_mut() {
+                *s = v[rng.index(v.len())];
+            }
+            median(&sample)
+        })
+        .collect();
+    (m, quantile(&meds, 0.025), quantile(&meds, 0.975))
+}
+
+/// [`median_ci95`] at every grid point of aligned runs (see [`band`]).
+pub fn median_band(runs_aligned: &[Vec<f64>]) -> (Vec<f64>, Vec<(f64, f64)>) {
+    let len = runs_aligned.iter().map(Vec::len).max().unwrap_or(0);
+    (0..len)
+        .map(|i| {
+            let column: Vec<f64> = runs_aligned
+                .iter()
+                .filter_map(|r| r.get(i).copied())
+                .collect();
+            let (m, lo, hi) = median_ci95(&column, 1000, 0x5eed + i as u64);
+            (m, (lo, hi))
+        })
+        .unzip()
+}

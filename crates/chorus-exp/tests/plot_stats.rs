@@ -188,6 +188,7 @@ fn ramp_curve(label: &str, scale: f64) -> Curve {
         x,
         mean,
         std,
+        band: Vec::new(),
     }
 }
 
@@ -237,6 +238,7 @@ fn curves_png_several_curves_with_nan_and_empty_inputs() {
         x: vec![f64::NAN; 3],
         mean: vec![1.0, f64::NAN, 2.0],
         std: vec![f64::NAN; 3],
+        band: Vec::new(),
     };
     for (name, curves) in [
         ("curves_empty.png", vec![]),
@@ -255,6 +257,7 @@ fn curves_png_rejects_mismatched_lengths() {
         x: vec![0.0, 1.0],
         mean: vec![0.0],
         std: vec![],
+        band: Vec::new(),
     };
     let err = plot::curves_png(&out_path("bad.png"), "t", "x", "y", &[bad]).unwrap_err();
     assert!(matches!(err, PlotError::InvalidInput(_)), "{err}");
@@ -436,4 +439,42 @@ fn every_shipped_config_loads() {
         n += 1;
     }
     assert!(n >= 10, "{n} configs");
+}
+
+/// The median's bootstrap interval contains the median, lies within the data's range, is
+/// narrow for many values, and is a single point for one value.
+#[test]
+fn median_ci95_brackets_the_median() {
+    let xs = [1.0, 2.0, 3.0, 4.0, 100.0, f64::NAN];
+    let (m, lo, hi) = chorus_exp::stats::median_ci95(&xs, 2000, 7);
+    assert_eq!(m, 3.0);
+    assert!(lo <= m && m <= hi, "{lo} {m} {hi}");
+    assert!(lo >= 1.0 && hi <= 100.0, "{lo} {hi}");
+    // 41 values 0..40: the interval of the median is narrow around 20
+    let many: Vec<f64> = (0..41).map(|i| i as f64).collect();
+    let (m, lo, hi) = chorus_exp::stats::median_ci95(&many, 2000, 7);
+    assert_eq!(m, 20.0);
+    assert!(lo >= 12.0 && hi <= 28.0 && lo < m && m < hi, "{lo} {hi}");
+    assert_eq!(
+        chorus_exp::stats::median_ci95(&[5.0], 100, 1),
+        (5.0, 5.0, 5.0)
+    );
+    let (b, band) = chorus_exp::stats::median_band(&[vec![1.0, 2.0], vec![3.0, 4.0], vec![5.0]]);
+    assert_eq!(b, vec![3.0, 3.0]);
+    assert!(band[0].0 <= 3.0 && band[0].1 >= 3.0);
+}
+
+/// A curve with an explicit (low, high) band draws it (pixels in the curve's colour outside
+/// the line) and a band of the wrong length is an input error.
+#[test]
+fn curves_png_draws_explicit_bands() {
+    let mut c = ramp_curve("language", 1.0);
+    c.std.clear();
+    c.band = c.mean.iter().map(|&m| (m - 0.3, m + 0.3)).collect();
+    let path = out_path("curves_band.png");
+    plot::curves_png(&path, "band", "steps", "return", &[c.clone()]).unwrap();
+    assert_eq!(decode(&path).0, plot::CURVES_SIZE.0);
+    c.band.pop();
+    let err = plot::curves_png(&out_path("bad_band.png"), "t", "x", "y", &[c]).unwrap_err();
+    assert!(matches!(err, PlotError::InvalidInput(_)), "{err}");
 }

@@ -5,9 +5,12 @@
 //! This crate depends on the environment API and the network engine only; it knows nothing of
 //! files, configs on disk or the command line (that is `chorus-exp`).
 
+pub mod comm;
 pub mod error;
 pub mod intrinsic;
 pub mod offpolicy;
+pub mod onpolicy;
+pub mod ppo;
 pub mod replay;
 pub mod schedule;
 pub mod value;

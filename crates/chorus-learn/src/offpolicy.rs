@@ -61,6 +61,9 @@ pub struct EpisodeStats {
     pub max_reward: f32,
     /// Whether it ended in a terminal state (not by the step limit).
     pub terminated: bool,
+    /// Fraction of the agents' generated messages equal to the oracle's (language agents'
+    /// evaluation episodes; NaN or 0 otherwise).
+    pub message_accuracy: f64,
 }
 
 /// Serialisable state of a trainer, taken between episodes.

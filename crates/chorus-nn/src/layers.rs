@@ -344,3 +344,123 @@ impl QMixer {
         t.qmix_mix(q, hyp, b2, n, e)
     }
 }
+
+/// The MAPPO code's MLP block (`MLPNetwork`, seed-code §2.4): `LN(in) → Linear(in, h) → ReLU →
+/// LN(h) → [Linear(h, h) → ReLU → LN(h)] × n_hidden → Linear(h, out) → LN(out) → out_act`,
+/// orthogonal weights with gain √2 and zero biases. The layer norm on the *output* is the
+/// authors' and is kept.
+#[derive(Clone, Debug)]
+pub struct LnMlp {
+    /// Layer norm of the input.
+    pub in_norm: LayerNorm,
+    /// Hidden layers, each followed by ReLU and a layer norm.
+    pub hidden: Vec<(Linear, LayerNorm)>,
+    /// The output layer.
+    pub out: Linear,
+    /// Layer norm of the output.
+    pub out_norm: LayerNorm,
+    /// Activation after the output norm.
+    pub out_act: Act,
+}
+
+impl LnMlp {
+    /// `inp → hidden` then `n_hidden` more `hidden → hidden` layers, then `hidden → out`;
+    /// tensors named `{name}.*`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        p: &mut Params,
+        name: &str,
+        inp: usize,
+        hidden: usize,
+        out: usize,
+        n_hidden: usize,
+        out_act: Act,
+        rng: &mut Rng,
+    ) -> LnMlp {
+        let g = WeightInit::Orthogonal(2f32.sqrt());
+        let in_norm = LayerNorm::new(p, &format!("{name}.in_norm"), inp);
+        let hidden_layers = (0..=n_hidden)
+            .map(|k| {
+                let i = if k == 0 { inp } else { hidden };
+                (
+                    Linear::new(p, &format!("{name}.fc{k}"), i, hidden, true, g, rng),
+                    LayerNorm::new(p, &format!("{name}.norm{k}"), hidden),
+                )
+            })
+            .collect();
+        let out_l = Linear::new(p, &format!("{name}.out"), hidden, out, true, g, rng);
+        let out_norm = LayerNorm::new(p, &format!("{name}.out_norm"), out);
+        LnMlp {
+            in_norm,
+            hidden: hidden_layers,
+            out: out_l,
+            out_norm,
+            out_act,
+        }
+    }
+
+    /// Output size.
+    pub fn out_dim(&self) -> usize {
+        self.out.out
+    }
+
+    /// Records the block on the tape (`x: [.., inp]`).
+    pub fn forward(&self, t: &mut Tape, p: &Params, x: Var) -> Var {
+        let mut x = self.in_norm.forward(t, p, x);
+        for (l, n) in &self.hidden {
+            x = l.forward(t, p, x, Act::Relu);
+            x = n.forward(t, p, x);
+        }
+        x = self.out.forward(t, p, x, Act::None);
+        x = self.out_norm.forward(t, p, x);
+        match self.out_act {
+            Act::None => x,
+            Act::Relu => t.relu(x),
+            Act::Tanh => t.tanh(x),
+            Act::Sigmoid => t.sigmoid(x),
+            Act::Elu => t.elu(x),
+        }
+    }
+}
+
+/// The MAPPO code's recurrent layer (`RNNLayer`): a one-layer GRU (orthogonal weights, zero
+/// biases) whose *outputs* pass a layer norm; the carried hidden state is the GRU's own.
+#[derive(Clone, Copy, Debug)]
+pub struct LnGru {
+    /// The GRU.
+    pub gru: Gru,
+    /// Layer norm of its outputs.
+    pub norm: LayerNorm,
+}
+
+impl LnGru {
+    /// Registers `{name}.gru.*` and `{name}.norm.*` (GRU gain 1, as the MAPPO code).
+    pub fn new(p: &mut Params, name: &str, inp: usize, hidden: usize, rng: &mut Rng) -> LnGru {
+        LnGru {
+            gru: Gru::new(
+                p,
+                &format!("{name}.gru"),
+                inp,
+                hidden,
+                WeightInit::Orthogonal(1.0),
+                rng,
+            ),
+            norm: LayerNorm::new(p, &format!("{name}.norm"), hidden),
+        }
+    }
+
+    /// Unrolls `x: [T, B, I]` from `h0: [B, H]` with `reset: [T, B]` (0 = the hidden state is
+    /// zeroed before that step) -> `(hidden states [T, B, H], normalised outputs [T, B, H])`.
+    pub fn forward(
+        &self,
+        t: &mut Tape,
+        p: &Params,
+        x: Var,
+        h0: Var,
+        reset: Option<Var>,
+    ) -> (Var, Var) {
+        let h = self.gru.forward(t, p, x, h0, reset);
+        let y = self.norm.forward(t, p, h);
+        (h, y)
+    }
+}

@@ -494,3 +494,91 @@ mod tests {
         assert!((d as f64 - want).abs() / want < 1e-5);
     }
 }
+
+/// Sum with eight independent partial sums, so the loop vectorises (a plain `iter().sum()`
+/// is one serial dependency chain).
+#[inline(always)]
+fn sum_lanes(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let ch = x.chunks_exact(8);
+    let rem = ch.remainder();
+    for c in ch {
+        for k in 0..8 {
+            acc[k] += f(c[k]);
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for &v in rem {
+        s += f(v);
+    }
+    s
+}
+
+multiversion! {
+    /// One layer-norm row: `out = (x − mean)·rstd·w + b` (biased variance, PyTorch's);
+    /// returns `(mean, rstd)` for the backward pass.
+    pub fn layer_norm_row(x: &[f32], w: &[f32], b: &[f32], eps: f32, out: &mut [f32]) -> (f32, f32) {
+        let c = x.len() as f32;
+        let mean = sum_lanes(x, |v| v) / c;
+        let var = sum_lanes(x, |v| (v - mean) * (v - mean)) / c;
+        let rstd = 1.0 / (var + eps).sqrt();
+        for (((o, &xv), &wv), &bv) in out.iter_mut().zip(x).zip(w).zip(b) {
+            *o = (xv - mean) * rstd * wv + bv;
+        }
+        (mean, rstd)
+    }
+}
+
+multiversion! {
+    /// Backward of one layer-norm row: accumulates `∂L/∂w` and `∂L/∂b` into `gw`, `gb` and,
+    /// when `gx` is given, adds `∂L/∂x = rstd·(gy·w − mean(gy·w) − x̂·mean(gy·w·x̂))`.
+    pub fn layer_norm_row_backward(
+        x: &[f32],
+        gy: &[f32],
+        w: &[f32],
+        stats: (f32, f32),
+        gx: Option<&mut [f32]>,
+        gw: &mut [f32],
+        gb: &mut [f32],
+    ) {
+        let c = x.len();
+        let (mean, rstd) = stats;
+        let (gy, w, gw, gb) = (&gy[..c], &w[..c], &mut gw[..c], &mut gb[..c]);
+        let mut a1 = [0.0f32; 8];
+        let mut a2 = [0.0f32; 8];
+        let n8 = c / 8 * 8;
+        for ((((xc, gyc), wc), gwc), gbc) in x[..n8]
+            .chunks_exact(8)
+            .zip(gy[..n8].chunks_exact(8))
+            .zip(w[..n8].chunks_exact(8))
+            .zip(gw[..n8].chunks_exact_mut(8))
+            .zip(gb[..n8].chunks_exact_mut(8))
+        {
+            for k in 0..8 {
+                let xh = (xc[k] - mean) * rstd;
+                let d = gyc[k] * wc[k];
+                a1[k] += d;
+                a2[k] += d * xh;
+                gwc[k] += gyc[k] * xh;
+                gbc[k] += gyc[k];
+            }
+        }
+        let mut s1: f32 = a1.iter().sum();
+        let mut s2: f32 = a2.iter().sum();
+        for j in n8..c {
+            let xh = (x[j] - mean) * rstd;
+            let d = gy[j] * w[j];
+            s1 += d;
+            s2 += d * xh;
+            gw[j] += gy[j] * xh;
+            gb[j] += gy[j];
+        }
+        if let Some(gx) = gx {
+            let (m1, m2) = (s1 / c as f32, s2 / c as f32);
+            for (((g, &xv), &gyv), &wv) in gx[..c].iter_mut().zip(x).zip(gy).zip(w) {
+                let xh = (xv - mean) * rstd;
+                *g += rstd * (gyv * wv - m1 - xh * m2);
+            }
+        }
+    }
+}

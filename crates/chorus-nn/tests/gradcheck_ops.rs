@@ -413,6 +413,40 @@ fn layer_norm_op() {
     .assert_ok("layer norm");
 }
 
+/// Rows of 21 (two 8-lane chunks and a remainder of 5) exercise the vectorised row kernels:
+/// gradients against finite differences, values against a plain f64 computation (1e-5).
+#[test]
+fn layer_norm_op_wide_rows() {
+    let mut rng = Rng::new(13);
+    let mut p = Params::new();
+    let x = rand_param(&mut p, "x", &[5, 21], &mut rng, 2.0);
+    let w = rand_param(&mut p, "w", &[21], &mut rng, 1.0);
+    let b = rand_param(&mut p, "b", &[21], &mut rng, 1.0);
+    check(&mut p, cfg(), |t, p| {
+        let (x, w, b) = (t.param(p, x), t.param(p, w), t.param(p, b));
+        let y = t.layer_norm(x, w, b, 1e-5);
+        lin_loss(t, y)
+    })
+    .assert_ok("layer norm, wide rows");
+    let mut t = Tape::new();
+    let (xv, wv, bv) = (t.param(&p, x), t.param(&p, w), t.param(&p, b));
+    let y = t.layer_norm(xv, wv, bv, 1e-5);
+    let (xd, wd, bd) = (p.get(x), p.get(w), p.get(b));
+    for r in 0..5 {
+        let row: Vec<f64> = xd[r * 21..(r + 1) * 21].iter().map(|&v| v as f64).collect();
+        let m = row.iter().sum::<f64>() / 21.0;
+        let var = row.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / 21.0;
+        for j in 0..21 {
+            let want = (row[j] - m) / (var + 1e-5).sqrt() * wd[j] as f64 + bd[j] as f64;
+            let got = t.value(y)[r * 21 + j] as f64;
+            assert!(
+                (got - want).abs() < 1e-5,
+                "row {r} col {j}: {got} vs {want}"
+            );
+        }
+    }
+}
+
 #[test]
 fn losses_huber_mse_masked_mean() {
     let mut rng = Rng::new(12);

@@ -53,18 +53,19 @@ impl Tape {
         let (rw, rb) = (self.r(w), self.r(b));
         let ny = self.node(y);
         let (lo, out) = self.vals.split_at_mut(ny.off);
+        let (wv, bv) = (&lo[rw.clone()], &lo[rb.clone()]);
+        let mut st = Vec::new();
+        std::mem::swap(&mut st, &mut self.scratch);
+        st.clear();
         for r in 0..rows {
             let xr = &lo[n.off + r * c..n.off + (r + 1) * c];
-            let mean = xr.iter().sum::<f32>() / c as f32;
-            let var = xr.iter().map(|&v| (v - mean) * (v - mean)).sum::<f32>() / c as f32;
-            let rstd = 1.0 / (var + eps).sqrt();
-            let o = &mut out[r * c..(r + 1) * c];
-            for j in 0..c {
-                o[j] = (xr[j] - mean) * rstd * lo[rw.start + j] + lo[rb.start + j];
-            }
-            lo_set(lo, stats + 2 * r, mean);
-            lo_set(lo, stats + 2 * r + 1, rstd);
+            let (mean, rstd) =
+                crate::math::layer_norm_row(xr, wv, bv, eps, &mut out[r * c..(r + 1) * c]);
+            st.push(mean);
+            st.push(rstd);
         }
+        self.vals[stats..stats + 2 * rows].copy_from_slice(&st);
+        self.scratch = st;
         y
     }
 
@@ -117,24 +118,18 @@ impl Tape {
                     let xr = &self.vals[nx.off + r * c..nx.off + (r + 1) * c];
                     let (lo, hi) = self.grads.split_at_mut(ny.off);
                     let gy = &hi[r * c..(r + 1) * c];
-                    let mut s1 = 0.0f32;
-                    let mut s2 = 0.0f32;
-                    for j in 0..c {
-                        let xh = (xr[j] - mean) * rstd;
-                        let dxh = gy[j] * wv[j];
-                        s1 += dxh;
-                        s2 += dxh * xh;
-                        gwacc[j] += gy[j] * xh;
-                        gbacc[j] += gy[j];
-                    }
-                    if nx.req {
-                        let (m1, m2) = (s1 / c as f32, s2 / c as f32);
-                        let gx = &mut lo[nx.off + r * c..nx.off + (r + 1) * c];
-                        for j in 0..c {
-                            let xh = (xr[j] - mean) * rstd;
-                            gx[j] += rstd * (gy[j] * wv[j] - m1 - xh * m2);
-                        }
-                    }
+                    let gx = nx
+                        .req
+                        .then(|| &mut lo[nx.off + r * c..nx.off + (r + 1) * c]);
+                    crate::math::layer_norm_row_backward(
+                        xr,
+                        gy,
+                        wv,
+                        (mean, rstd),
+                        gx,
+                        gwacc,
+                        gbacc,
+                    );
                 }
                 if nw.req {
                     axpy1(&mut self.grads[nw.off..nw.off + nw.len], gwacc);

@@ -1,0 +1,558 @@
+//! The on-policy training loop of the MAPPO code (seed-code §2.4): `n_envs` copies of the
+//! environment stepped together for `rollout_len` steps, each copy reset automatically when its
+//! episode ends, then one MAPPO update on the whole rollout.
+//!
+//! Checkpoints are taken between rollouts, where episodes are usually unfinished. So that a
+//! resumed run continues exactly, every rollout starts by writing each copy's dynamic state out
+//! and back in ([`Env::state_json`] → [`Env::reset_to_json`], re-seeding its generator from its
+//! own stream): an uninterrupted run does the same round trip at the same points as a resumed
+//! one, and the checkpoint holds only the states, the streams, the recurrent states and the
+//! running episode counters.
+
+use chorus_env::{Env, EnvSpec};
+use chorus_rng::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::comm::eps::eps_oracle;
+use crate::comm::language::{LanguageConfig, MessageAccuracy};
+use crate::error::{invalid, LearnError};
+use crate::offpolicy::EpisodeStats;
+use crate::ppo::mappo::{ActOut, Comm, Hidden, MappoState};
+use crate::ppo::{Mappo, MappoConfig, MappoLayout, MappoStats, Rollout};
+
+/// Everything that defines an on-policy run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OnPolicySetup {
+    /// The `[mappo]` table.
+    pub mappo: MappoConfig,
+    /// `algo.comm`.
+    pub comm: Comm,
+    /// The `[language]` table (language variants).
+    pub language: LanguageConfig,
+    /// Total training frames (environment steps summed over copies).
+    pub frames: u64,
+    /// Run seed.
+    pub seed: u64,
+}
+
+/// One environment copy's unfinished episode, as checkpointed.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct CopyState {
+    env: String,
+    stream: Rng,
+    ret: f64,
+    len: usize,
+    max: f32,
+}
+
+/// Serialisable state of the trainer, taken between rollouts.
+#[derive(Serialize, Deserialize)]
+pub struct OnPolicyState {
+    learner: MappoState,
+    copies: Vec<CopyState>,
+    hidden: Hidden,
+    cont: Vec<f32>,
+    started: bool,
+    rng: Rng,
+    frames: u64,
+    episodes: u64,
+}
+
+/// The loop and everything it owns.
+pub struct OnPolicyTrainer {
+    envs: Vec<Box<dyn Env>>,
+    streams: Vec<Rng>,
+    spec: EnvSpec,
+    /// The learner.
+    pub learner: Mappo,
+    roll: Rollout,
+    hidden: Hidden,
+    rng: Rng,
+    frames: u64,
+    episodes: u64,
+    started: bool,
+    obs: Vec<f32>,
+    cont: Vec<f32>,
+    ep_ret: Vec<f64>,
+    ep_len: Vec<usize>,
+    ep_max: Vec<f32>,
+    actions: Vec<u32>,
+    logp: Vec<f32>,
+    values: Vec<f32>,
+    acts: Vec<usize>,
+    rewards: Vec<f32>,
+    next_obs: Vec<f32>,
+    final_obs: Vec<f32>,
+    final_values: Vec<f32>,
+    eval_hidden: Hidden,
+    eval_cont: f32,
+    msg_len: usize,
+    oracle: Vec<u32>,
+    sent: Vec<u32>,
+    eps_steps: u64,
+    /// ε of the ε-oracle at the latest rollout.
+    pub eps: f64,
+    /// Message accuracy of the latest rollout's generated messages (language).
+    pub last_accuracy: MessageAccuracy,
+    /// Statistics of the latest update.
+    pub last_update: Option<MappoStats>,
+    /// Wall-clock seconds spent in updates by this process (not checkpointed).
+    pub update_seconds: f64,
+    /// Updates done by this process (not checkpointed).
+    pub updates_here: u64,
+}
+
+impl OnPolicyTrainer {
+    /// Builds the learner and `n_envs` copies from `make` (each copy its own environment).
+    pub fn new(
+        mut make: impl FnMut() -> Result<Box<dyn Env>, LearnError>,
+        setup: &OnPolicySetup,
+    ) -> Result<OnPolicyTrainer, LearnError> {
+        let cfg = &setup.mappo;
+        cfg.validate()?;
+        if setup.frames == 0 {
+            return Err(invalid("run.frames", "must be at least 1"));
+        }
+        let envs = (0..cfg.n_envs)
+            .map(|_| make())
+            .collect::<Result<Vec<_>, _>>()?;
+        let spec = envs[0].spec().clone();
+        let layout = MappoLayout {
+            n_agents: spec.n_agents,
+            obs_dims: spec.obs_dims.clone(),
+            obs_stride: spec.obs_stride,
+            n_actions: spec.n_actions.clone(),
+        };
+        let mut rng = Rng::new(setup.seed);
+        let mut init_rng = rng.split();
+        let (vocab, msg_len) = match envs[0].oracle() {
+            Some(o) if setup.comm.has_language() => (Some(o.vocab().len()), o.max_len() + 1),
+            _ => (None, 0),
+        };
+        let learner = Mappo::new(
+            cfg,
+            setup.comm,
+            &setup.language,
+            &layout,
+            vocab,
+            &mut init_rng,
+        )?;
+        let mut env_rng = rng.split();
+        let streams = (0..cfg.n_envs).map(|_| env_rng.split()).collect();
+        let (e, n, s, h) = (cfg.n_envs, spec.n_agents, spec.obs_stride, cfg.hidden);
+        Ok(OnPolicyTrainer {
+            roll: Rollout::new(cfg.rollout_len, e, &layout, h, msg_len),
+            msg_len,
+            oracle: vec![0; e * n * msg_len],
+            sent: vec![0; e * n * msg_len],
+            eps_steps: if cfg.eps_steps == 0 {
+                setup.frames
+            } else {
+                cfg.eps_steps
+            },
+            eps: 1.0,
+            last_accuracy: MessageAccuracy::default(),
+            hidden: Hidden::zeros(n, e, h),
+            eval_hidden: Hidden::zeros(n, 1, h),
+            eval_cont: 0.0,
+            obs: vec![0.0; e * n * s],
+            cont: vec![0.0; e],
+            ep_ret: vec![0.0; e],
+            ep_len: vec![0; e],
+            ep_max: vec![f32::NEG_INFINITY; e],
+            actions: vec![0; e * n],
+            logp: vec![0.0; e * n],
+            values: vec![0.0; e * n],
+            acts: vec![0; n],
+            rewards: vec![0.0; n],
+            next_obs: vec![0.0; n * s],
+            final_obs: vec![0.0; e * n * s],
+            final_values: vec![0.0; e * n],
+            envs,
+            streams,
+            spec,
+            learner,
+            rng,
+            frames: 0,
+            episodes: 0,
+            started: false,
+            last_update: None,
+            update_seconds: 0.0,
+            updates_here: 0,
+        })
+    }
+
+    /// Frames (environment steps over all copies) done.
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+
+    /// Training episodes finished.
+    pub fn episodes(&self) -> u64 {
+        self.episodes
+    }
+
+    /// The environment's spec.
+    pub fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    /// Frames per rollout (one update each).
+    pub fn frames_per_update(&self) -> u64 {
+        (self.roll.t_len * self.roll.n_envs) as u64
+    }
+
+    /// Starts (first call) or re-seeds (later calls) every copy; see the module doc.
+    fn begin_rollout(&mut self) -> Result<(), LearnError> {
+        let stride = self.spec.n_agents * self.spec.obs_stride;
+        for (b, env) in self.envs.iter_mut().enumerate() {
+            let obs = &mut self.obs[b * stride..(b + 1) * stride];
+            let seed = self.streams[b].next_u64();
+            if self.started {
+                let st = env.state_json();
+                env.reset_to_json(&st, seed, obs)
+                    .map_err(|e| LearnError::Checkpoint(format!("environment state: {e}")))?;
+            } else {
+                env.reset(seed, obs);
+                self.cont[b] = 0.0;
+            }
+        }
+        self.started = true;
+        Ok(())
+    }
+
+    /// Writes every agent's oracle description of `obs` (`[E, N, stride]`) into `out`
+    /// (`[E, N, msg_len]`).
+    fn describe(envs: &[Box<dyn Env>], spec: &EnvSpec, obs: &[f32], l: usize, out: &mut [u32]) {
+        if l == 0 {
+            return;
+        }
+        let (n, s) = (spec.n_agents, spec.obs_stride);
+        out.fill(0);
+        for (b, env) in envs.iter().enumerate() {
+            let o = env
+                .oracle()
+                .expect("language variants are built only with an oracle");
+            for i in 0..n {
+                let row = &obs[(b * n + i) * s..(b * n + i) * s + spec.obs_dims[i]];
+                o.describe(row, &mut out[(b * n + i) * l..(b * n + i + 1) * l]);
+            }
+        }
+    }
+
+    /// Collects one rollout, appending every episode that finished to `done`, then updates.
+    pub fn train_rollout(
+        &mut self,
+        done: &mut Vec<EpisodeStats>,
+    ) -> Result<MappoStats, LearnError> {
+        self.collect(done)?;
+        self.last_accuracy = self.learner.take_accuracy();
+        let started = std::time::Instant::now();
+        let stats = self
+            .learner
+            .update(&mut self.roll, self.frames, &mut self.rng)?;
+        self.update_seconds += started.elapsed().as_secs_f64();
+        self.updates_here += 1;
+        self.last_update = Some(stats);
+        Ok(stats)
+    }
+
+    /// The loss of one minibatch over every environment of the latest rollout (collected by
+    /// [`Self::collect`]), back-propagated into `learner.params.grad` without an optimiser
+    /// step; the same rollout, parameters and `seed` give the same value (with
+    /// `value_norm = false` and `dynamic_weights = false`, whose statistics a minibatch
+    /// advances). For gradient checks.
+    pub fn probe_loss(&mut self, seed: u64) -> Result<MappoStats, LearnError> {
+        self.learner.prepare(&mut self.roll);
+        let envs: Vec<usize> = (0..self.roll.n_envs).collect();
+        let mut rng = Rng::new(seed);
+        self.learner.minibatch(&self.roll, &envs, &mut rng, false)
+    }
+
+    /// Collects one rollout without updating (see [`Self::train_rollout`]).
+    pub fn collect(&mut self, done: &mut Vec<EpisodeStats>) -> Result<(), LearnError> {
+        self.begin_rollout()?;
+        let (e, n) = (self.roll.n_envs, self.spec.n_agents);
+        let stride = n * self.spec.obs_stride;
+        let t_len = self.roll.t_len;
+        self.roll.h0.clone_from(&self.hidden);
+        let comm = self.learner.comm();
+        let l = self.msg_len;
+        self.eps = if comm == Comm::Language {
+            let c = self.learner.config();
+            eps_oracle(self.frames, self.eps_steps, c.eps_smooth)
+        } else {
+            0.0
+        };
+        self.learner.take_accuracy();
+        for t in 0..t_len {
+            let o = t * e * stride;
+            self.roll.obs[o..o + e * stride].copy_from_slice(&self.obs);
+            self.roll.cont[t * e..(t + 1) * e].copy_from_slice(&self.cont);
+            Self::describe(&self.envs, &self.spec, &self.obs, l, &mut self.oracle);
+            self.learner.act(
+                &self.obs,
+                &self.cont,
+                e,
+                &mut self.hidden,
+                false,
+                &mut self.rng,
+                &self.oracle,
+                self.eps,
+                ActOut {
+                    actions: &mut self.actions,
+                    logp: &mut self.logp,
+                    values: &mut self.values,
+                    sent: comm.token_messages().then_some(&mut self.sent[..]),
+                },
+            );
+            let k = t * e * n;
+            if l > 0 {
+                self.roll.oracle[k * l..(k + e * n) * l].copy_from_slice(&self.oracle);
+                self.roll.sent[k * l..(k + e * n) * l].copy_from_slice(&self.sent);
+            }
+            self.roll.actions[k..k + e * n].copy_from_slice(&self.actions);
+            self.roll.logp[k..k + e * n].copy_from_slice(&self.logp);
+            self.roll.values[k..k + e * n].copy_from_slice(&self.values);
+            let mut any_trunc = false;
+            for b in 0..e {
+                for i in 0..n {
+                    self.acts[i] = self.actions[b * n + i] as usize;
+                }
+                let out = self.envs[b].step(&self.acts, &mut self.next_obs, &mut self.rewards);
+                self.frames += 1;
+                self.roll.rewards[k + b * n..k + (b + 1) * n].copy_from_slice(&self.rewards);
+                self.ep_ret[b] += out.team_reward as f64;
+                self.ep_max[b] = self.ep_max[b].max(out.team_reward);
+                self.ep_len[b] += 1;
+                let ended =
+                    out.terminated || out.truncated || self.ep_len[b] >= self.spec.max_steps.max(1);
+                let trunc = ended && !out.terminated;
+                self.roll.terminated[t * e + b] = out.terminated as u8 as f32;
+                self.roll.truncated[t * e + b] = trunc as u8 as f32;
+                let obs = &mut self.obs[b * stride..(b + 1) * stride];
+                if ended {
+                    if trunc {
+                        any_trunc = true;
+                        self.final_obs[b * stride..(b + 1) * stride]
+                            .copy_from_slice(&self.next_obs);
+                    }
+                    self.episodes += 1;
+                    done.push(EpisodeStats {
+                        step: self.frames,
+                        episode: self.episodes,
+                        return_ext: self.ep_ret[b],
+                        return_int: 0.0,
+                        length: self.ep_len[b],
+                        max_reward: self.ep_max[b],
+                        terminated: out.terminated,
+                        message_accuracy: f64::NAN,
+                    });
+                    self.ep_ret[b] = 0.0;
+                    self.ep_len[b] = 0;
+                    self.ep_max[b] = f32::NEG_INFINITY;
+                    let seed = self.streams[b].next_u64();
+                    self.envs[b].reset(seed, obs);
+                    self.cont[b] = 0.0;
+                } else {
+                    obs.copy_from_slice(&self.next_obs);
+                    self.cont[b] = 1.0;
+                }
+            }
+            if any_trunc && self.learner.config().bootstrap_truncated {
+                // the critic state after step t is the one V(s_{t+1}) would use
+                self.learner
+                    .values_only(&self.final_obs, e, &self.hidden, &mut self.final_values);
+                self.roll.final_values[k..k + e * n].copy_from_slice(&self.final_values);
+            }
+        }
+        let o = t_len * e * stride;
+        self.roll.obs[o..o + e * stride].copy_from_slice(&self.obs);
+        self.roll.cont[t_len * e..].copy_from_slice(&self.cont);
+        let k = t_len * e * n;
+        self.learner
+            .values_only(&self.obs, e, &self.hidden, &mut self.values);
+        self.roll.values[k..k + e * n].copy_from_slice(&self.values);
+        Ok(())
+    }
+
+    /// Starts a greedy episode of [`Self::act_greedy`] (zero recurrent states).
+    pub fn begin_episode(&mut self) {
+        self.eval_hidden.actor.fill(0.0);
+        self.eval_hidden.critic.fill(0.0);
+        self.eval_cont = 0.0;
+    }
+
+    /// The most likely action of every agent for one environment's observations; language
+    /// agents send their own generated messages (ε = 0), written to `sent` (`[N, msg_len]`)
+    /// when given.
+    pub fn act_greedy(&mut self, obs: &[f32], actions: &mut [usize], sent: Option<&mut [u32]>) {
+        let n = self.spec.n_agents;
+        let mut a = vec![0u32; n];
+        let mut lp = vec![0.0; n];
+        let mut v = vec![0.0; n];
+        let mut unused = Rng::new(0);
+        let cont = [self.eval_cont];
+        let l = self.msg_len;
+        let mut oracle = vec![0u32; n * l];
+        Self::describe(&self.envs[..1], &self.spec, obs, l, &mut oracle);
+        let mut own = vec![0u32; n * l];
+        let comm = self.learner.comm();
+        self.learner.act(
+            obs,
+            &cont,
+            1,
+            &mut self.eval_hidden,
+            true,
+            &mut unused,
+            &oracle,
+            0.0,
+            ActOut {
+                actions: &mut a,
+                logp: &mut lp,
+                values: &mut v,
+                sent: comm.token_messages().then_some(&mut own[..]),
+            },
+        );
+        if let Some(s) = sent {
+            let k = s.len().min(own.len());
+            s[..k].copy_from_slice(&own[..k]);
+        }
+        self.eval_cont = 1.0;
+        for (x, &y) in actions.iter_mut().zip(&a) {
+            *x = y as usize;
+        }
+    }
+
+    /// One greedy episode on `env` from `seed` (neither the training copies nor their
+    /// generators are touched).
+    pub fn evaluate(&mut self, env: &mut dyn Env, seed: u64) -> EpisodeStats {
+        let spec = env.spec().clone();
+        let mut obs = vec![0.0; spec.obs_len()];
+        let mut rewards = vec![0.0; spec.n_agents];
+        let mut actions = vec![0; spec.n_agents];
+        env.reset(seed, &mut obs);
+        self.begin_episode();
+        let saved = self.learner.take_accuracy();
+        let mut st = EpisodeStats {
+            max_reward: f32::NEG_INFINITY,
+            step: self.frames,
+            ..EpisodeStats::default()
+        };
+        loop {
+            self.act_greedy(&obs, &mut actions, None);
+            let out = env.step(&actions, &mut obs, &mut rewards);
+            st.return_ext += out.team_reward as f64;
+            st.max_reward = st.max_reward.max(out.team_reward);
+            st.length += 1;
+            if out.terminated || out.truncated || st.length >= spec.max_steps {
+                st.terminated = out.terminated;
+                break;
+            }
+        }
+        let acc = self.learner.take_accuracy();
+        st.message_accuracy = if acc.messages > 0 {
+            acc.exact_ratio()
+        } else {
+            f64::NAN
+        };
+        self.learner.restore_accuracy(saved);
+        st
+    }
+
+    /// The first environment's messages at the latest step as text, `generated / oracle`
+    /// per agent (language variants; empty otherwise).
+    pub fn sample_messages(&self) -> String {
+        let (n, l) = (self.spec.n_agents, self.msg_len);
+        if l == 0 {
+            return String::new();
+        }
+        let gen = &self.learner.generated;
+        (0..n)
+            .map(|i| {
+                let o = self.decode(&self.oracle[i * l..(i + 1) * l]);
+                if gen.len() >= (i + 1) * l {
+                    format!("{i}: {} / {o}", self.decode(&gen[i * l..(i + 1) * l]))
+                } else {
+                    format!("{i}: {o}")
+                }
+            })
+            .collect::<Vec<_>>()
+            .join(" | ")
+    }
+
+    /// Slots of one message (0 without a language).
+    pub fn msg_len(&self) -> usize {
+        self.msg_len
+    }
+
+    /// Decodes token ids with the task's oracle vocabulary (language variants).
+    pub fn decode(&self, tokens: &[u32]) -> String {
+        self.envs[0]
+            .oracle()
+            .map(|o| o.decode(tokens))
+            .unwrap_or_default()
+    }
+
+    /// The state to checkpoint (call between rollouts).
+    pub fn state(&self) -> OnPolicyState {
+        OnPolicyState {
+            learner: self.learner.state(),
+            copies: (0..self.envs.len())
+                .map(|b| CopyState {
+                    env: self.envs[b].state_json().to_string(),
+                    stream: self.streams[b].clone(),
+                    ret: self.ep_ret[b],
+                    len: self.ep_len[b],
+                    max: self.ep_max[b],
+                })
+                .collect(),
+            hidden: self.hidden.clone(),
+            cont: self.cont.clone(),
+            started: self.started,
+            rng: self.rng.clone(),
+            frames: self.frames,
+            episodes: self.episodes,
+        }
+    }
+
+    /// Restores a checkpointed state of a trainer built from the same setup.
+    pub fn restore(&mut self, s: OnPolicyState) -> Result<(), LearnError> {
+        if s.copies.len() != self.envs.len()
+            || s.hidden.actor.len() != self.hidden.actor.len()
+            || s.cont.len() != self.cont.len()
+        {
+            return Err(LearnError::Checkpoint(
+                "number of environments or hidden size differs".into(),
+            ));
+        }
+        self.learner.restore(s.learner)?;
+        let stride = self.spec.n_agents * self.spec.obs_stride;
+        for (b, c) in s.copies.into_iter().enumerate() {
+            if s.started {
+                let v: serde_json::Value = serde_json::from_str(&c.env)
+                    .map_err(|e| LearnError::Checkpoint(format!("environment state: {e}")))?;
+                // re-seeded again by the next rollout's start, like the uninterrupted run
+                self.envs[b]
+                    .reset_to_json(&v, 0, &mut self.obs[b * stride..(b + 1) * stride])
+                    .map_err(|e| LearnError::Checkpoint(format!("environment state: {e}")))?;
+            }
+            self.streams[b] = c.stream;
+            self.ep_ret[b] = c.ret;
+            self.ep_len[b] = c.len;
+            self.ep_max[b] = c.max;
+        }
+        self.hidden = s.hidden;
+        self.cont = s.cont;
+        self.started = s.started;
+        self.rng = s.rng;
+        self.frames = s.frames;
+        self.episodes = s.episodes;
+        Ok(())
+    }
+
+    /// GEMM flops of one update, for GFLOP/s reports.
+    pub fn update_flops(&self) -> f64 {
+        self.learner.update_flops(self.roll.t_len, self.roll.n_envs)
+    }
+}

@@ -1,0 +1,1694 @@
+//! MAPPO (thesis §3.4.3, PPO §2.5.2) with the recurrent actor and centralised critic of the
+//! language-augmented MAPPO code (seed-code §2.4), without communication (`algo.comm =
+//! "no-comm"`). Per agent `i`:
+//!
+//! - actor: `o_i → LnMlp → LnGru → LnMlp(ReLU) → Linear(gain 0.01) → π_i(·|τ_i)`;
+//! - critic: `(o_1, …, o_N) → LnMlp → LnGru → LnMlp(ReLU) → Linear(gain 1) → V_i(τ)`, on the
+//!   joint-observation history (one critic per agent, as the code).
+//!
+//! One update = `epochs` passes over the rollout, each split into `minibatches` groups of whole
+//! environments (full `T`-step sequences, BPTT from the hidden state stored at the rollout's
+//! start). Per agent and minibatch (eq. 2.23 and the MAPPO code):
+//!
+//! - `ρ = exp(log π(a|τ) − log π_old(a|τ))`, `L_actor = −mean(min(ρ Â, clip(ρ, 1 ± ε) Â))`;
+//! - `L_value = mean(max(huber(V − R̂), huber(V_old + clip(V − V_old, ±ε) − R̂)))` on returns
+//!   normalised by a running [`ValueNorm`];
+//! - `L_i = L_actor − c_H · H[π]  + L_value`; the agents' losses are averaged into one scalar,
+//!   each agent's gradient is clipped to norm `max_grad_norm`, then Adam.
+//!
+//! The actor and critic learning rate is × `warmup_factor` while fewer than `warmup_steps`
+//! environment steps have been collected (Table B.1: ×0.01 for 50 000 steps).
+
+use chorus_nn::layers::{Linear, LnGru, LnMlp, WeightInit};
+use chorus_nn::optim::{clip_grad_norm, clip_grad_norm_multi, Adam, AdamConfig, Optimizer};
+use chorus_nn::{Act, ParamId, Params, Tape, Var};
+use chorus_rng::Rng;
+use serde::{Deserialize, Serialize};
+
+use super::gae::{gae, GaeInput};
+use super::value_norm::ValueNorm;
+use crate::comm::language::{broadcast_batch, LanguageConfig, LanguageModel, MessageAccuracy};
+use crate::error::{invalid, LearnError};
+
+/// `[mappo]`: every MAPPO setting, defaults = thesis Table B.1 where it gives one, else the
+/// MAPPO code (seed-code §2.4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MappoConfig {
+    /// Hidden size H of every block (64, Table B.1).
+    pub hidden: usize,
+    /// Extra hidden layers of each MLP block (1: two hidden layers, Fig. B.2).
+    pub n_hidden: usize,
+    /// Parallel environments per rollout (250, Table B.1).
+    pub n_envs: usize,
+    /// Steps per rollout (100: 250 × 100 = 25 000 steps per update).
+    pub rollout_len: usize,
+    /// PPO epochs per update (15, Table B.1).
+    pub epochs: usize,
+    /// Minibatches per epoch, each a group of whole environments (1, Table B.1).
+    pub minibatches: usize,
+    /// Adam learning rate of actor and critic (5e-4, Table B.1).
+    pub lr: f64,
+    /// Adam ε (1e-5, the code).
+    pub adam_eps: f64,
+    /// Environment steps at the reduced learning rate (50 000, Table B.1).
+    pub warmup_steps: u64,
+    /// Learning-rate factor during warm-up (0.01, Table B.1).
+    pub warmup_factor: f64,
+    /// Discount γ (0.99).
+    pub gamma: f64,
+    /// GAE λ (0.95).
+    pub gae_lambda: f64,
+    /// PPO clip ε, also the value clip (0.2).
+    pub clip: f64,
+    /// Entropy bonus coefficient c_H (0.01).
+    pub entropy_coef: f64,
+    /// Huber δ of the value loss (10, the code).
+    pub huber_delta: f64,
+    /// Gradient-norm clip per agent (10).
+    pub max_grad_norm: f64,
+    /// Normalise value targets with a running [`ValueNorm`] (true).
+    pub value_norm: bool,
+    /// Its EMA factor (0.99999).
+    pub value_norm_beta: f64,
+    /// Normalise advantages over the rollout (true).
+    pub adv_norm: bool,
+    /// One network for all agents, with a one-hot agent id appended to its inputs (false:
+    /// separate networks, the code's only working mode).
+    pub share_params: bool,
+    /// Bootstrap an episode cut by the step limit from its final observation's value (true).
+    /// The MAPPO code treats every end as terminal (false).
+    pub bootstrap_truncated: bool,
+    /// Context dimension C of the communication policy (16; 2 for Emergent-Continuous,
+    /// Table B.1).
+    pub context_dim: usize,
+    /// Dynamic loss weights `w_k = 1/|L_k|` (eq. 5.7) over the actor, value, CLIP and
+    /// captioning losses (false; the language experiments set it, as the authors' script).
+    pub dynamic_weights: bool,
+    /// Use the current minibatch's loss values for the weights (the code) instead of the
+    /// previous minibatch's `L_{k−1}` (eq. 5.7, the default).
+    pub dynamic_weights_current: bool,
+    /// σ of the ε-oracle decay (eq. B.1; 2, Table B.1).
+    pub eps_smooth: f64,
+    /// Steps T over which ε decays (0: the run's frames, the code's default).
+    pub eps_steps: u64,
+}
+
+impl Default for MappoConfig {
+    fn default() -> Self {
+        MappoConfig {
+            hidden: 64,
+            n_hidden: 1,
+            n_envs: 250,
+            rollout_len: 100,
+            epochs: 15,
+            minibatches: 1,
+            lr: 5e-4,
+            adam_eps: 1e-5,
+            warmup_steps: 50_000,
+            warmup_factor: 0.01,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip: 0.2,
+            entropy_coef: 0.01,
+            huber_delta: 10.0,
+            max_grad_norm: 10.0,
+            value_norm: true,
+            value_norm_beta: 0.99999,
+            adv_norm: true,
+            share_params: false,
+            bootstrap_truncated: true,
+            context_dim: 16,
+            dynamic_weights: false,
+            dynamic_weights_current: false,
+            eps_smooth: 2.0,
+            eps_steps: 0,
+        }
+    }
+}
+
+impl MappoConfig {
+    /// Rejects settings the learner cannot run with, naming the key.
+    pub fn validate(&self) -> Result<(), LearnError> {
+        let pos = |k: &str, v: usize| {
+            if v == 0 {
+                Err(invalid(&format!("mappo.{k}"), "must be at least 1"))
+            } else {
+                Ok(())
+            }
+        };
+        pos("hidden", self.hidden)?;
+        pos("n_envs", self.n_envs)?;
+        pos("rollout_len", self.rollout_len)?;
+        pos("epochs", self.epochs)?;
+        pos("minibatches", self.minibatches)?;
+        pos("context_dim", self.context_dim)?;
+        if !(self.eps_smooth.is_finite() && self.eps_smooth > 0.0) {
+            return Err(invalid("mappo.eps_smooth", "must be a positive number"));
+        }
+        if self.minibatches > self.n_envs {
+            return Err(invalid(
+                "mappo.minibatches",
+                format!(
+                    "{} minibatches of {} environments",
+                    self.minibatches, self.n_envs
+                ),
+            ));
+        }
+        let unit = |k: &str, v: f64| {
+            if (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(invalid(&format!("mappo.{k}"), "must be in [0, 1]"))
+            }
+        };
+        unit("gamma", self.gamma)?;
+        unit("gae_lambda", self.gae_lambda)?;
+        unit("warmup_factor", self.warmup_factor)?;
+        unit("value_norm_beta", self.value_norm_beta)?;
+        let nonneg = |k: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(invalid(
+                    &format!("mappo.{k}"),
+                    "must be a non-negative number",
+                ))
+            }
+        };
+        nonneg("lr", self.lr)?;
+        nonneg("adam_eps", self.adam_eps)?;
+        nonneg("clip", self.clip)?;
+        nonneg("entropy_coef", self.entropy_coef)?;
+        nonneg("huber_delta", self.huber_delta)?;
+        nonneg("max_grad_norm", self.max_grad_norm)?;
+        Ok(())
+    }
+}
+
+/// Sizes the learner is built for.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MappoLayout {
+    /// Agents N.
+    pub n_agents: usize,
+    /// Observation size of each agent.
+    pub obs_dims: Vec<usize>,
+    /// Row stride of observation buffers (largest `obs_dims` entry).
+    pub obs_stride: usize,
+    /// Actions of each agent.
+    pub n_actions: Vec<usize>,
+}
+
+impl MappoLayout {
+    /// Size of the joint observation (Σ obs_dims).
+    pub fn joint_dim(&self) -> usize {
+        self.obs_dims.iter().sum()
+    }
+}
+
+/// Communication of the agents (`algo.comm`, thesis §5.4.2, Table 5.1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Comm {
+    /// Plain MAPPO (display name `mappo`).
+    #[serde(rename = "none")]
+    None,
+    /// No Communication: plain MAPPO's networks, under the thesis' name.
+    #[serde(rename = "no-comm")]
+    NoComm,
+    /// The thesis' method: generated messages (oracle ones with probability ε), language
+    /// losses, RL gradients into the language encoder.
+    #[serde(rename = "language")]
+    Language,
+    /// Oracle messages only, language losses trained.
+    #[serde(rename = "oracle")]
+    Oracle,
+    /// Each agent's continuous context `c_comm` (dim C) concatenated and broadcast, trained
+    /// end to end by the RL loss.
+    #[serde(rename = "emergent-continuous")]
+    EmergentContinuous,
+    /// Every agent's raw observation broadcast.
+    #[serde(rename = "observations")]
+    Observations,
+    /// No messages exchanged, language losses trained.
+    #[serde(rename = "no-comm+language")]
+    NoCommLanguage,
+    /// Oracle messages, encoded by a language encoder that receives no gradient at all.
+    #[serde(rename = "oracle+no-language")]
+    OracleNoLanguage,
+}
+
+impl Comm {
+    /// The config and display name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Comm::None => "none",
+            Comm::NoComm => "no-comm",
+            Comm::Language => "language",
+            Comm::Oracle => "oracle",
+            Comm::EmergentContinuous => "emergent-continuous",
+            Comm::Observations => "observations",
+            Comm::NoCommLanguage => "no-comm+language",
+            Comm::OracleNoLanguage => "oracle+no-language",
+        }
+    }
+
+    /// Whether agents receive a message (and have a communication encoder).
+    pub fn receives(self) -> bool {
+        !matches!(self, Comm::None | Comm::NoComm | Comm::NoCommLanguage)
+    }
+
+    /// Whether agents compute a communication context `c_comm` (`comm_in`).
+    pub fn speaks(self) -> bool {
+        matches!(
+            self,
+            Comm::Language | Comm::Oracle | Comm::EmergentContinuous | Comm::NoCommLanguage
+        )
+    }
+
+    /// Whether the language losses (CLIP, captioning) are trained.
+    pub fn language_losses(self) -> bool {
+        matches!(self, Comm::Language | Comm::Oracle | Comm::NoCommLanguage)
+    }
+
+    /// Whether messages are token sentences read by the language encoder.
+    pub fn token_messages(self) -> bool {
+        matches!(self, Comm::Language | Comm::Oracle | Comm::OracleNoLanguage)
+    }
+
+    /// Whether the variant has a language learner (and needs the task's oracle).
+    pub fn has_language(self) -> bool {
+        self.token_messages() || self.language_losses()
+    }
+}
+
+/// One agent's (or the shared) networks, registered contiguously in the store.
+#[derive(Clone, Debug)]
+struct Nets {
+    obs_in: LnMlp,
+    obs_rnn: LnGru,
+    act_head: LnMlp,
+    act_out: Linear,
+    joint_in: LnMlp,
+    joint_rnn: LnGru,
+    val_head: LnMlp,
+    val_out: Linear,
+    first: ParamId,
+    last: ParamId,
+}
+
+/// One agent's communication policy: `comm_in` (its context `c_comm`) and the GRU encoding
+/// the received message (`c_soc`), stepped by their own optimiser (no warm-up, as the code).
+#[derive(Clone, Debug)]
+struct CommNets {
+    comm_in: Option<LnMlp>,
+    comm_enc: Option<LnGru>,
+    first: ParamId,
+    last: ParamId,
+}
+
+impl Nets {
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        p: &mut Params,
+        name: &str,
+        obs_in: usize,
+        joint_in: usize,
+        n_act: usize,
+        head_in: usize,
+        cfg: &MappoConfig,
+        rng: &mut Rng,
+    ) -> Nets {
+        let h = cfg.hidden;
+        let k = cfg.n_hidden;
+        let before = p.infos().len();
+        let obs_mlp = LnMlp::new(
+            p,
+            &format!("{name}.obs_in"),
+            obs_in,
+            h,
+            h,
+            k,
+            Act::None,
+            rng,
+        );
+        let obs_rnn = LnGru::new(p, &format!("{name}.obs_encoder"), h, h, rng);
+        let act_head = LnMlp::new(
+            p,
+            &format!("{name}.act_head"),
+            head_in,
+            h,
+            h,
+            k,
+            Act::Relu,
+            rng,
+        );
+        let act_out = Linear::new(
+            p,
+            &format!("{name}.act_out"),
+            h,
+            n_act,
+            true,
+            WeightInit::Orthogonal(0.01),
+            rng,
+        );
+        let joint_mlp = LnMlp::new(
+            p,
+            &format!("{name}.joint_obs_in"),
+            joint_in,
+            h,
+            h,
+            k,
+            Act::None,
+            rng,
+        );
+        let joint_rnn = LnGru::new(p, &format!("{name}.joint_obs_encoder"), h, h, rng);
+        let val_head = LnMlp::new(
+            p,
+            &format!("{name}.val_head"),
+            head_in,
+            h,
+            h,
+            k,
+            Act::Relu,
+            rng,
+        );
+        let val_out = Linear::new(
+            p,
+            &format!("{name}.val_out"),
+            h,
+            1,
+            true,
+            WeightInit::Orthogonal(1.0),
+            rng,
+        );
+        let (first, last) = (ParamId(before), ParamId(p.infos().len() - 1));
+        Nets {
+            obs_in: obs_mlp,
+            obs_rnn,
+            act_head,
+            act_out,
+            joint_in: joint_mlp,
+            joint_rnn,
+            val_head,
+            val_out,
+            first,
+            last,
+        }
+    }
+}
+
+/// Recurrent states of a batch of `E` environments, agent-major `[N, E, H]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Hidden {
+    /// Actor GRU states.
+    pub actor: Vec<f32>,
+    /// Critic GRU states.
+    pub critic: Vec<f32>,
+    /// Communication-encoder GRU states (zeros when agents receive nothing).
+    pub comm: Vec<f32>,
+}
+
+impl Hidden {
+    /// Zero states for `e` environments.
+    pub fn zeros(n: usize, e: usize, h: usize) -> Hidden {
+        Hidden {
+            actor: vec![0.0; n * e * h],
+            critic: vec![0.0; n * e * h],
+            comm: vec![0.0; n * e * h],
+        }
+    }
+
+    /// Zeroes every state of the environments whose `cont` is 0 (an episode starts there).
+    fn mask(&mut self, cont: &[f32], n: usize, e: usize, h: usize) {
+        for buf in [&mut self.actor, &mut self.critic, &mut self.comm] {
+            for i in 0..n {
+                for (r, &c) in cont.iter().enumerate().take(e) {
+                    if c == 0.0 {
+                        let o = (i * e + r) * h;
+                        buf[o..o + h].fill(0.0);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// What the learner needs from one rollout of `E` environments × `T` steps (time-major).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Rollout {
+    /// Steps T.
+    pub t_len: usize,
+    /// Environments E.
+    pub n_envs: usize,
+    /// Slots of one message (the oracle's most words + EOS; 0 without a language).
+    pub msg_len: usize,
+    /// `[T + 1, E, N, stride]` observations (row `T`: where the next rollout starts).
+    pub obs: Vec<f32>,
+    /// `[T + 1, E]`: 0 where step `t` starts a new episode (the GRUs' reset mask), else 1.
+    pub cont: Vec<f32>,
+    /// `[T, E, N]` actions taken.
+    pub actions: Vec<u32>,
+    /// `[T, E, N]` their log-probabilities when taken.
+    pub logp: Vec<f32>,
+    /// `[T + 1, E, N]` critic outputs (normalised values).
+    pub values: Vec<f32>,
+    /// `[T, E, N]` rewards.
+    pub rewards: Vec<f32>,
+    /// `[T, E]` episode ended in a terminal state at step t.
+    pub terminated: Vec<f32>,
+    /// `[T, E]` episode cut by the step limit at step t.
+    pub truncated: Vec<f32>,
+    /// `[T, E, N]` critic outputs on the final observation of truncated episodes.
+    pub final_values: Vec<f32>,
+    /// `[T, E, N, msg_len]` oracle messages of every agent (language variants).
+    pub oracle: Vec<u32>,
+    /// `[T, E, N, msg_len]` the messages actually sent (token variants).
+    pub sent: Vec<u32>,
+    /// Recurrent states at the rollout's start.
+    pub h0: Hidden,
+    /// `[T, E, N]` advantages (filled by [`Mappo::update`]).
+    pub adv: Vec<f32>,
+    /// `[T, E, N]` returns, denormalised (filled by [`Mappo::update`]).
+    pub ret: Vec<f32>,
+}
+
+impl Rollout {
+    /// Buffers for `t_len` steps of `n_envs` environments with messages of `msg_len` slots.
+    pub fn new(
+        t_len: usize,
+        n_envs: usize,
+        layout: &MappoLayout,
+        hidden: usize,
+        msg_len: usize,
+    ) -> Rollout {
+        let n = layout.n_agents;
+        let ten = t_len * n_envs * n;
+        Rollout {
+            t_len,
+            n_envs,
+            msg_len,
+            obs: vec![0.0; (t_len + 1) * n_envs * n * layout.obs_stride],
+            cont: vec![1.0; (t_len + 1) * n_envs],
+            actions: vec![0; ten],
+            logp: vec![0.0; ten],
+            values: vec![0.0; ten + n_envs * n],
+            rewards: vec![0.0; ten],
+            terminated: vec![0.0; t_len * n_envs],
+            truncated: vec![0.0; t_len * n_envs],
+            final_values: vec![0.0; ten],
+            oracle: vec![0; ten * msg_len],
+            sent: vec![0; ten * msg_len],
+            h0: Hidden::zeros(n, n_envs, hidden),
+            adv: vec![0.0; ten],
+            ret: vec![0.0; ten],
+        }
+    }
+}
+
+/// Statistics of one update (means over epochs, minibatches and agents).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct MappoStats {
+    /// Clipped-surrogate loss (with the entropy term).
+    pub actor_loss: f64,
+    /// Clipped Huber value loss (normalised returns).
+    pub value_loss: f64,
+    /// Policy entropy.
+    pub entropy: f64,
+    /// CLIP loss (eq. 5.4; 0 without language losses).
+    pub clip_loss: f64,
+    /// Captioning loss (eq. 5.5; 0 without language losses).
+    pub capt_loss: f64,
+    /// Dynamic weights `[actor, value, clip, capt]` of the last minibatch (eq. 5.7).
+    pub weights: [f64; 4],
+    /// Gradient norm before clipping (mean over agents).
+    pub grad_norm: f64,
+    /// Fraction of samples whose ratio left `1 ± ε`.
+    pub clip_frac: f64,
+    /// Learning-rate factor used (warm-up).
+    pub lr_scale: f64,
+    /// The weighted total loss of the (last) minibatch.
+    pub total_loss: f64,
+}
+
+/// Serialisable state of the learner.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct MappoState {
+    /// Parameters.
+    pub params: Vec<f32>,
+    /// Adam states (agents, communication policies, language learner), as JSON.
+    pub adam: Vec<String>,
+    /// Value normalisers per agent.
+    pub value_norm: Vec<ValueNorm>,
+    /// Loss values the dynamic weights divide by.
+    pub prev_losses: [f64; 4],
+    /// Updates done.
+    pub updates: u64,
+}
+
+/// The MAPPO learner: networks, optimisers, value normalisers and the tape they run on.
+pub struct Mappo {
+    cfg: MappoConfig,
+    comm: Comm,
+    layout: MappoLayout,
+    /// All parameters (agent after agent, then the communication policies, then the shared
+    /// language learner).
+    pub params: Params,
+    nets: Vec<Nets>,
+    comm_nets: Vec<CommNets>,
+    /// The shared language learner (language variants).
+    pub language: Option<LanguageModel>,
+    adam: Vec<Adam>,
+    comm_adam: Vec<Adam>,
+    lang_adam: Option<Adam>,
+    value_norm: Vec<ValueNorm>,
+    prev_losses: [f64; 4],
+    tape: Tape,
+    gen_tape: Tape,
+    updates: u64,
+    /// Message accuracy of the generated messages since the last [`Mappo::take_accuracy`].
+    accuracy: MessageAccuracy,
+    /// `[E, N, msg_len]` messages generated at the latest acting step (language).
+    pub generated: Vec<u32>,
+    // scratch, reused across calls
+    x_obs: Vec<f32>,
+    x_joint: Vec<f32>,
+    mb_obs: Vec<f32>,
+    mb_joint: Vec<f32>,
+    mb_cont: Vec<f32>,
+    mb_h: Vec<f32>,
+    mb_hc: Vec<f32>,
+    mb_hm: Vec<f32>,
+    mb_act: Vec<u32>,
+    mb_f: [Vec<f32>; 4],
+    msgs: Vec<u32>,
+    tokens: Vec<u32>,
+    lengths: Vec<usize>,
+    ctx: Vec<f32>,
+    denorm: Vec<f32>,
+    denorm_final: Vec<f32>,
+    probs: Vec<f64>,
+    items: Vec<u32>,
+}
+
+fn adam_for(n: usize, lr: f64, eps: f64) -> Result<Adam, LearnError> {
+    Ok(Adam::new(
+        n,
+        AdamConfig {
+            lr,
+            eps,
+            ..AdamConfig::default()
+        },
+    )?)
+}
+
+impl Mappo {
+    /// Builds the networks for `layout`; `vocab` is the task's vocabulary size (variants with
+    /// a language need one).
+    pub fn new(
+        cfg: &MappoConfig,
+        comm: Comm,
+        lang: &LanguageConfig,
+        layout: &MappoLayout,
+        vocab: Option<usize>,
+        rng: &mut Rng,
+    ) -> Result<Mappo, LearnError> {
+        cfg.validate()?;
+        let n = layout.n_agents;
+        let h = cfg.hidden;
+        let c = cfg.context_dim;
+        let mut params = Params::new();
+        let id = if cfg.share_params { n } else { 0 };
+        let joint = layout.joint_dim() + id;
+        let n_nets = if cfg.share_params { 1 } else { n };
+        if cfg.share_params && layout.n_actions.iter().any(|&a| a != layout.n_actions[0]) {
+            return Err(invalid(
+                "mappo.share_params",
+                "agents with different action counts cannot share one network",
+            ));
+        }
+        if comm.has_language() && vocab.is_none() {
+            return Err(invalid(
+                "algo.comm",
+                format!(
+                    "`{}` needs a task with a language oracle (e.g. predator_prey)",
+                    comm.name()
+                ),
+            ));
+        }
+        if comm.receives() && cfg.share_params {
+            return Err(invalid(
+                "mappo.share_params",
+                "communication variants have separate networks per agent (as the authors')",
+            ));
+        }
+        let head_in = if comm.receives() { 2 * h } else { h };
+        let name = |i: usize| {
+            if cfg.share_params {
+                "shared".to_string()
+            } else {
+                format!("agent{i}")
+            }
+        };
+        let nets: Vec<Nets> = (0..n_nets)
+            .map(|i| {
+                let obs = if cfg.share_params {
+                    layout.obs_stride + id
+                } else {
+                    layout.obs_dims[i]
+                };
+                let a = layout.n_actions[i];
+                Nets::new(&mut params, &name(i), obs, joint, a, head_in, cfg, rng)
+            })
+            .collect();
+        let msg_in = match comm {
+            Comm::EmergentContinuous => n * c,
+            Comm::Observations => layout.joint_dim(),
+            _ => c,
+        };
+        let comm_nets: Vec<CommNets> = if comm.speaks() || comm.receives() {
+            (0..n)
+                .map(|i| {
+                    let before = params.infos().len();
+                    let comm_in = comm.speaks().then(|| {
+                        LnMlp::new(
+                            &mut params,
+                            &format!("{}.comm_in", name(i)),
+                            h,
+                            h,
+                            c,
+                            cfg.n_hidden,
+                            Act::Tanh,
+                            rng,
+                        )
+                    });
+                    let comm_enc = comm.receives().then(|| {
+                        LnGru::new(
+                            &mut params,
+                            &format!("{}.comm_encoder", name(i)),
+                            msg_in,
+                            h,
+                            rng,
+                        )
+                    });
+                    CommNets {
+                        comm_in,
+                        comm_enc,
+                        first: ParamId(before),
+                        last: ParamId(params.infos().len() - 1),
+                    }
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let language = match (comm.has_language(), vocab) {
+            (true, Some(v)) => Some(
+                LanguageModel::new(&mut params, "language", v, c, h, lang, rng)
+                    .map_err(|why| invalid("language", why))?,
+            ),
+            _ => None,
+        };
+        let adam = nets
+            .iter()
+            .map(|nt| adam_for(params.range(nt.first, nt.last).len(), cfg.lr, cfg.adam_eps))
+            .collect::<Result<Vec<_>, _>>()?;
+        let comm_adam = comm_nets
+            .iter()
+            .map(|cn| adam_for(params.range(cn.first, cn.last).len(), cfg.lr, cfg.adam_eps))
+            .collect::<Result<Vec<_>, _>>()?;
+        let lang_adam = match &language {
+            Some(l) => Some(adam_for(l.param_range(&params).len(), lang.lr, 1e-8)?),
+            None => None,
+        };
+        Ok(Mappo {
+            value_norm: vec![ValueNorm::new(cfg.value_norm_beta); n],
+            prev_losses: [1.0, 1.0, 1.0, 1.0 / lang.capt_weight.max(1e-12)],
+            cfg: cfg.clone(),
+            comm,
+            layout: layout.clone(),
+            params,
+            nets,
+            comm_nets,
+            language,
+            adam,
+            comm_adam,
+            lang_adam,
+            tape: Tape::new(),
+            gen_tape: Tape::new(),
+            updates: 0,
+            accuracy: MessageAccuracy::default(),
+            generated: Vec::new(),
+            x_obs: Vec::new(),
+            x_joint: Vec::new(),
+            mb_obs: Vec::new(),
+            mb_joint: Vec::new(),
+            mb_cont: Vec::new(),
+            mb_h: Vec::new(),
+            mb_hc: Vec::new(),
+            mb_hm: Vec::new(),
+            mb_act: Vec::new(),
+            mb_f: Default::default(),
+            msgs: Vec::new(),
+            tokens: Vec::new(),
+            lengths: Vec::new(),
+            ctx: Vec::new(),
+            denorm: Vec::new(),
+            denorm_final: Vec::new(),
+            probs: Vec::new(),
+            items: Vec::new(),
+        })
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &MappoConfig {
+        &self.cfg
+    }
+
+    /// The communication variant.
+    pub fn comm(&self) -> Comm {
+        self.comm
+    }
+
+    /// The sizes.
+    pub fn layout(&self) -> &MappoLayout {
+        &self.layout
+    }
+
+    /// Updates done.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// The message accuracy accumulated since the last call (and resets it).
+    pub fn take_accuracy(&mut self) -> MessageAccuracy {
+        std::mem::take(&mut self.accuracy)
+    }
+
+    /// Puts an accumulator back (after an evaluation episode took its own).
+    pub fn restore_accuracy(&mut self, a: MessageAccuracy) {
+        self.accuracy = a;
+    }
+
+    /// Parameter ranges `(speaker comm_in, comm encoders, language encoder + embedding,
+    /// decoder, CLIP obs encoder)` for gradient-wiring checks: the squared gradient norm of
+    /// each group in the store's current gradients.
+    pub fn grad_groups(&self) -> [f64; 5] {
+        let sq = |r: std::ops::Range<usize>| -> f64 {
+            self.params.grad[r]
+                .iter()
+                .map(|&g| (g as f64) * (g as f64))
+                .sum()
+        };
+        let mut out = [0.0; 5];
+        let p = &self.params;
+        let range_of = |first: ParamId, last: ParamId| p.range(first, last);
+        for cn in &self.comm_nets {
+            if let Some(ci) = &cn.comm_in {
+                let (a, b) = mlp_ids(ci);
+                out[0] += sq(range_of(a, b));
+            }
+            if let Some(ce) = &cn.comm_enc {
+                out[1] += sq(range_of(ce.gru.weight_ih, ce.norm.bias));
+            }
+        }
+        if let Some(l) = &self.language {
+            out[2] += sq(range_of(l.embedding.weight, l.enc_norm.bias));
+            out[3] += sq(range_of(
+                l.dec_gru.weight_ih,
+                l.dec_tau.bias.unwrap_or(l.dec_tau.weight),
+            ));
+            let (a, b) = mlp_ids(&l.clip_obs);
+            out[4] += sq(range_of(a, b));
+        }
+        out
+    }
+
+    fn net(&self, i: usize) -> &Nets {
+        if self.cfg.share_params {
+            &self.nets[0]
+        } else {
+            &self.nets[i]
+        }
+    }
+
+    /// Agent `i`'s actor input rows for `rows` joint observations `[rows, N, stride]`.
+    fn actor_input(
+        layout: &MappoLayout,
+        share: bool,
+        obs: &[f32],
+        rows: usize,
+        i: usize,
+        out: &mut Vec<f32>,
+    ) {
+        let (n, s) = (layout.n_agents, layout.obs_stride);
+        let d = if share { s + n } else { layout.obs_dims[i] };
+        out.clear();
+        out.reserve(rows * d);
+        for r in 0..rows {
+            let o = &obs[(r * n + i) * s..];
+            if share {
+                out.extend_from_slice(&o[..s]);
+                out.extend((0..n).map(|j| if j == i { 1.0 } else { 0.0 }));
+            } else {
+                out.extend_from_slice(&o[..d]);
+            }
+        }
+    }
+
+    /// The critic input rows (joint observation, plus the agent id when shared).
+    fn critic_input(
+        layout: &MappoLayout,
+        share: Option<usize>,
+        obs: &[f32],
+        rows: usize,
+        out: &mut Vec<f32>,
+    ) {
+        let (n, s) = (layout.n_agents, layout.obs_stride);
+        out.clear();
+        for r in 0..rows {
+            for j in 0..n {
+                let o = &obs[(r * n + j) * s..];
+                out.extend_from_slice(&o[..layout.obs_dims[j]]);
+            }
+            if let Some(i) = share {
+                out.extend((0..n).map(|j| if j == i { 1.0 } else { 0.0 }));
+            }
+        }
+    }
+
+    fn share_id(&self, i: usize) -> Option<usize> {
+        self.cfg.share_params.then_some(i)
+    }
+
+    /// One acting step for `e` environments: `obs [E, N, stride]`, `cont [E]` (0 = the episode
+    /// starts here: the recurrent states are zeroed first), `oracle [E, N, msg_len]` (the
+    /// oracle's messages, language variants; else empty) and the ε of the ε-oracle. Advances
+    /// `hidden`, samples actions (or takes the most likely when `greedy`) and writes them with
+    /// their log-probabilities and the critic's (normalised) values into `[E, N]` buffers, and
+    /// the messages sent into `sent` (`[E, N, msg_len]`, token variants).
+    #[allow(clippy::too_many_arguments)]
+    pub fn act(
+        &mut self,
+        obs: &[f32],
+        cont: &[f32],
+        e: usize,
+        hidden: &mut Hidden,
+        greedy: bool,
+        rng: &mut Rng,
+        oracle: &[u32],
+        eps: f64,
+        out: ActOut<'_>,
+    ) {
+        let (n, h) = (self.layout.n_agents, self.cfg.hidden);
+        let share = self.cfg.share_params;
+        let comm = self.comm;
+        hidden.mask(cont, n, e, h);
+        let t = &mut self.tape;
+        t.reset();
+        t.set_frozen(true);
+        let p = &self.params;
+        let mut enc_obs = Vec::with_capacity(n);
+        let mut enc_joint = Vec::with_capacity(n);
+        let mut ctx = Vec::with_capacity(n);
+        for i in 0..n {
+            let nt = if share { &self.nets[0] } else { &self.nets[i] };
+            Self::actor_input(&self.layout, share, obs, e, i, &mut self.x_obs);
+            let x = t.input(&self.x_obs, &[e, self.x_obs.len() / e]);
+            let x = nt.obs_in.forward(t, p, x);
+            let ha = &mut hidden.actor[i * e * h..(i + 1) * e * h];
+            let hv = t.input(ha, &[e, h]);
+            let hn = nt.obs_rnn.gru.cell(t, p, x, hv);
+            ha.copy_from_slice(t.value(hn));
+            enc_obs.push(nt.obs_rnn.norm.forward(t, p, hn));
+            let sid = share.then_some(i);
+            Self::critic_input(&self.layout, sid, obs, e, &mut self.x_joint);
+            let xj = t.input(&self.x_joint, &[e, self.x_joint.len() / e]);
+            let xj = nt.joint_in.forward(t, p, xj);
+            let hc = &mut hidden.critic[i * e * h..(i + 1) * e * h];
+            let hcv = t.input(hc, &[e, h]);
+            let hcn = nt.joint_rnn.gru.cell(t, p, xj, hcv);
+            hc.copy_from_slice(t.value(hcn));
+            enc_joint.push(nt.joint_rnn.norm.forward(t, p, hcn));
+            if let Some(ci) = self.comm_nets.get(i).and_then(|c| c.comm_in.as_ref()) {
+                ctx.push(ci.forward(t, p, enc_obs[i]));
+            }
+        }
+        // the message every agent receives, [E, ·]
+        let msg = match comm {
+            Comm::EmergentContinuous => Some(t.concat(&ctx)),
+            Comm::Observations => {
+                Self::critic_input(&self.layout, None, obs, e, &mut self.x_joint);
+                Some(t.input(&self.x_joint, &[e, self.x_joint.len() / e]))
+            }
+            c if c.token_messages() => {
+                let lm = self
+                    .language
+                    .as_ref()
+                    .expect("token variants have a language");
+                let l = oracle.len() / (e * n);
+                self.msgs.clear();
+                self.msgs.extend_from_slice(oracle);
+                if comm == Comm::Language {
+                    // every agent's own description, then the ε-oracle choice per agent
+                    self.generated.resize(e * n * l, 0);
+                    let cc = self.cfg.context_dim;
+                    let mut gen = vec![0u32; e * l];
+                    for (i, &cv) in ctx.iter().enumerate() {
+                        self.ctx.clear();
+                        self.ctx.extend_from_slice(t.value(cv));
+                        debug_assert_eq!(self.ctx.len(), e * cc);
+                        lm.generate(p, &mut self.gen_tape, &self.ctx, l, &mut gen);
+                        for r in 0..e {
+                            let g = &gen[r * l..(r + 1) * l];
+                            let k = (r * n + i) * l;
+                            self.generated[k..k + l].copy_from_slice(g);
+                            self.accuracy.add(g, &oracle[k..k + l], l);
+                            if greedy || rng.f64() >= eps {
+                                self.msgs[k..k + l].copy_from_slice(g);
+                            }
+                        }
+                    }
+                }
+                if let Some(s) = out.sent {
+                    s.copy_from_slice(&self.msgs);
+                }
+                let width = broadcast_batch(&self.msgs, n, l, &mut self.tokens, &mut self.lengths);
+                Some(lm.encode_ids(t, p, &self.tokens, &self.lengths, width))
+            }
+            _ => None,
+        };
+        for i in 0..n {
+            let nt = if share { &self.nets[0] } else { &self.nets[i] };
+            let (ya, yc) = match (msg, self.comm_nets.get(i).and_then(|c| c.comm_enc.as_ref())) {
+                (Some(m), Some(ce)) => {
+                    let hm = &mut hidden.comm[i * e * h..(i + 1) * e * h];
+                    let hmv = t.input(hm, &[e, h]);
+                    let hmn = ce.gru.cell(t, p, m, hmv);
+                    hm.copy_from_slice(t.value(hmn));
+                    let cs = ce.norm.forward(t, p, hmn);
+                    (t.concat(&[cs, enc_obs[i]]), t.concat(&[cs, enc_joint[i]]))
+                }
+                _ => (enc_obs[i], enc_joint[i]),
+            };
+            let y = nt.act_head.forward(t, p, ya);
+            let logits = nt.act_out.forward(t, p, y, Act::None);
+            let lp = t.log_softmax(logits);
+            let yc = nt.val_head.forward(t, p, yc);
+            let v = nt.val_out.forward(t, p, yc, Act::None);
+            let a_n = self.layout.n_actions[i];
+            let lpv = t.value(lp);
+            let vv = t.value(v);
+            for r in 0..e {
+                let row = &lpv[r * a_n..(r + 1) * a_n];
+                let a = if greedy {
+                    argmax(row)
+                } else {
+                    self.probs.clear();
+                    self.probs.extend(row.iter().map(|&l| l.exp() as f64));
+                    sample(&self.probs, rng)
+                };
+                out.actions[r * n + i] = a as u32;
+                out.logp[r * n + i] = row[a];
+                out.values[r * n + i] = vv[r];
+            }
+        }
+    }
+
+    /// Critic values `[E, N]` of observations `obs` (the bootstrap of episodes cut by the step
+    /// limit). With communication the critic also reads the message, which is not available
+    /// for a final observation: its communication input is then the one of the step before
+    /// (the last message received), a documented approximation.
+    pub fn values_only(&mut self, obs: &[f32], e: usize, hidden: &Hidden, values: &mut [f32]) {
+        let (n, h) = (self.layout.n_agents, self.cfg.hidden);
+        let share = self.cfg.share_params;
+        for i in 0..n {
+            let nt = self.net(i).clone();
+            let sid = self.share_id(i);
+            let t = &mut self.tape;
+            t.reset();
+            t.set_frozen(true);
+            let p = &self.params;
+            Self::critic_input(&self.layout, sid, obs, e, &mut self.x_joint);
+            let xj = t.input(&self.x_joint, &[e, self.x_joint.len() / e]);
+            let xj = nt.joint_in.forward(t, p, xj);
+            let hcv = t.input(&hidden.critic[i * e * h..(i + 1) * e * h], &[e, h]);
+            let hcn = nt.joint_rnn.gru.cell(t, p, xj, hcv);
+            let yc = nt.joint_rnn.norm.forward(t, p, hcn);
+            let yc = match self.comm_nets.get(i).and_then(|c| c.comm_enc.as_ref()) {
+                Some(ce) if !share => {
+                    let hm = t.input(&hidden.comm[i * e * h..(i + 1) * e * h], &[e, h]);
+                    let cs = ce.norm.forward(t, p, hm);
+                    t.concat(&[cs, yc])
+                }
+                _ => yc,
+            };
+            let yc = nt.val_head.forward(t, p, yc);
+            let v = nt.val_out.forward(t, p, yc, Act::None);
+            for (r, &x) in t.value(v).iter().enumerate() {
+                values[r * n + i] = x;
+            }
+        }
+    }
+
+    /// Fills the rollout's advantages and returns (what [`Mappo::update`] does first; for
+    /// callers of [`Mappo::minibatch`]).
+    pub fn prepare(&mut self, roll: &mut Rollout) {
+        self.advantages(roll);
+    }
+
+    /// GAE on the rollout (values denormalised per agent), then advantage normalisation.
+    fn advantages(&mut self, roll: &mut Rollout) {
+        let (n, e, t_len) = (self.layout.n_agents, roll.n_envs, roll.t_len);
+        let k = e * n;
+        self.denorm.clear();
+        self.denorm.extend_from_slice(&roll.values);
+        self.denorm_final.clear();
+        self.denorm_final.extend_from_slice(&roll.final_values);
+        if self.cfg.value_norm {
+            for buf in [&mut self.denorm, &mut self.denorm_final] {
+                for (c, x) in buf.iter_mut().enumerate() {
+                    let mut v = [*x];
+                    self.value_norm[c % n].denormalize(&mut v);
+                    *x = v[0];
+                }
+            }
+        }
+        // per-agent columns share their environment's done flags
+        let expand = |src: &[f32]| -> Vec<f32> {
+            src.iter()
+                .flat_map(|&x| std::iter::repeat_n(x, n))
+                .collect()
+        };
+        let term = expand(&roll.terminated);
+        let trunc = expand(&roll.truncated);
+        let inp = GaeInput {
+            rewards: &roll.rewards,
+            values: &self.denorm,
+            terminated: &term,
+            truncated: &trunc,
+            final_values: &self.denorm_final,
+        };
+        gae(
+            &inp,
+            k,
+            self.cfg.gamma as f32,
+            self.cfg.gae_lambda as f32,
+            self.cfg.bootstrap_truncated,
+            &mut roll.adv,
+            &mut roll.ret,
+        );
+        debug_assert_eq!(roll.adv.len(), t_len * k);
+        if self.cfg.adv_norm {
+            let m = roll.adv.iter().map(|&a| a as f64).sum::<f64>() / roll.adv.len() as f64;
+            let var = roll
+                .adv
+                .iter()
+                .map(|&a| (a as f64 - m).powi(2))
+                .sum::<f64>()
+                / roll.adv.len() as f64;
+            let s = var.sqrt() + 1e-5;
+            for a in &mut roll.adv {
+                *a = ((*a as f64 - m) / s) as f32;
+            }
+        }
+    }
+
+    /// One MAPPO update on a full rollout; `env_steps` (collected so far) drives the warm-up.
+    pub fn update(
+        &mut self,
+        roll: &mut Rollout,
+        env_steps: u64,
+        rng: &mut Rng,
+    ) -> Result<MappoStats, LearnError> {
+        self.advantages(roll);
+        let lr_scale = if env_steps < self.cfg.warmup_steps {
+            self.cfg.warmup_factor
+        } else {
+            1.0
+        };
+        for a in &mut self.adam {
+            a.set_lr_scale(lr_scale);
+        }
+        let e = roll.n_envs;
+        let mbs = self.cfg.minibatches;
+        let mut envs: Vec<usize> = (0..e).collect();
+        let mut st = MappoStats {
+            lr_scale,
+            ..MappoStats::default()
+        };
+        let mut count = 0.0;
+        for _ in 0..self.cfg.epochs {
+            rng.shuffle(&mut envs);
+            for m in 0..mbs {
+                let lo = m * e / mbs;
+                let hi = (m + 1) * e / mbs;
+                let s = self.minibatch(roll, &envs[lo..hi], rng, true)?;
+                st.actor_loss += s.actor_loss;
+                st.value_loss += s.value_loss;
+                st.entropy += s.entropy;
+                st.clip_loss += s.clip_loss;
+                st.capt_loss += s.capt_loss;
+                st.grad_norm += s.grad_norm;
+                st.clip_frac += s.clip_frac;
+                st.weights = s.weights;
+                count += 1.0;
+            }
+        }
+        for x in [
+            &mut st.actor_loss,
+            &mut st.value_loss,
+            &mut st.entropy,
+            &mut st.clip_loss,
+            &mut st.capt_loss,
+            &mut st.grad_norm,
+            &mut st.clip_frac,
+        ] {
+            *x /= count;
+        }
+        self.updates += 1;
+        Ok(st)
+    }
+
+    /// Records the whole loss of one minibatch (environments `envs` of the rollout) and
+    /// back-propagates it into `params.grad` (zeroed first); steps the optimisers when `step`.
+    pub fn minibatch(
+        &mut self,
+        roll: &Rollout,
+        envs: &[usize],
+        rng: &mut Rng,
+        step: bool,
+    ) -> Result<MappoStats, LearnError> {
+        let (n, h, s) = (
+            self.layout.n_agents,
+            self.cfg.hidden,
+            self.layout.obs_stride,
+        );
+        let (t_len, e_all, b) = (roll.t_len, roll.n_envs, envs.len());
+        let rows = t_len * b;
+        let share = self.cfg.share_params;
+        let clip = self.cfg.clip as f32;
+        let comm = self.comm;
+        let ml = roll.msg_len;
+        // the minibatch's joint observations [T, b, N, stride] and reset masks [T, b]
+        self.mb_obs.clear();
+        self.mb_cont.clear();
+        for t in 0..t_len {
+            for &env in envs {
+                let o = ((t * e_all + env) * n) * s;
+                self.mb_obs.extend_from_slice(&roll.obs[o..o + n * s]);
+                self.mb_cont.push(roll.cont[t * e_all + env]);
+            }
+        }
+        // per (t, env) of the minibatch, [T·b, N, ml] messages in the same row order
+        let gather_msgs = |src: &[u32], out: &mut Vec<u32>| {
+            out.clear();
+            for t in 0..t_len {
+                for &env in envs {
+                    let o = (t * e_all + env) * n * ml;
+                    out.extend_from_slice(&src[o..o + n * ml]);
+                }
+            }
+        };
+        let tp = &mut self.tape;
+        tp.reset();
+        let p = &self.params;
+        let cont = tp.input(&self.mb_cont, &[t_len, b]);
+        let h0 = |src: &[f32], i: usize, out: &mut Vec<f32>| {
+            out.clear();
+            for &env in envs {
+                let o = (i * e_all + env) * h;
+                out.extend_from_slice(&src[o..o + h]);
+            }
+        };
+        // encoders of every agent over whole sequences
+        let mut enc_obs = Vec::with_capacity(n);
+        let mut enc_joint = Vec::with_capacity(n);
+        let mut ctx = Vec::with_capacity(n);
+        for i in 0..n {
+            let nt = if share { &self.nets[0] } else { &self.nets[i] };
+            h0(&roll.h0.actor, i, &mut self.mb_h);
+            h0(&roll.h0.critic, i, &mut self.mb_hc);
+            Self::actor_input(&self.layout, share, &self.mb_obs, rows, i, &mut self.x_obs);
+            let sid = share.then_some(i);
+            Self::critic_input(&self.layout, sid, &self.mb_obs, rows, &mut self.mb_joint);
+            let x = tp.input(&self.x_obs, &[rows, self.x_obs.len() / rows]);
+            let x = nt.obs_in.forward(tp, p, x);
+            let x = tp.reshape(x, &[t_len, b, h]);
+            let ha = tp.input(&self.mb_h, &[b, h]);
+            let (_, y) = nt.obs_rnn.forward(tp, p, x, ha, Some(cont));
+            enc_obs.push(tp.reshape(y, &[rows, h]));
+            let xj = tp.input(&self.mb_joint, &[rows, self.mb_joint.len() / rows]);
+            let xj = nt.joint_in.forward(tp, p, xj);
+            let xj = tp.reshape(xj, &[t_len, b, h]);
+            let hc = tp.input(&self.mb_hc, &[b, h]);
+            let (_, yc) = nt.joint_rnn.forward(tp, p, xj, hc, Some(cont));
+            enc_joint.push(tp.reshape(yc, &[rows, h]));
+            if let Some(ci) = self.comm_nets.get(i).and_then(|c| c.comm_in.as_ref()) {
+                ctx.push(ci.forward(tp, p, enc_obs[i]));
+            }
+        }
+        // the received message sequence [T·b, ·]
+        let msg = match comm {
+            Comm::EmergentContinuous => Some(tp.concat(&ctx)),
+            Comm::Observations => {
+                Self::critic_input(&self.layout, None, &self.mb_obs, rows, &mut self.mb_joint);
+                Some(tp.input(&self.mb_joint, &[rows, self.mb_joint.len() / rows]))
+            }
+            c if c.token_messages() => {
+                let lm = self
+                    .language
+                    .as_ref()
+                    .expect("token variants have a language");
+                gather_msgs(&roll.sent, &mut self.msgs);
+                let width = broadcast_batch(&self.msgs, n, ml, &mut self.tokens, &mut self.lengths);
+                // Oracle+No-Language: the encoder is a fixed random function of the message
+                tp.set_frozen(c == Comm::OracleNoLanguage);
+                let m = lm.encode_ids(tp, p, &self.tokens, &self.lengths, width);
+                tp.set_frozen(false);
+                Some(m)
+            }
+            _ => None,
+        };
+        let mut actor_terms = Vec::with_capacity(n);
+        let mut value_terms = Vec::with_capacity(n);
+        let mut st = MappoStats::default();
+        for i in 0..n {
+            let nt = if share { &self.nets[0] } else { &self.nets[i] };
+            // per-sample targets [T, b]
+            let gather = |src: &[f32], out: &mut Vec<f32>| {
+                out.clear();
+                for t in 0..t_len {
+                    for &env in envs {
+                        out.push(src[(t * e_all + env) * n + i]);
+                    }
+                }
+            };
+            let [old_logp, adv, ret, old_v] = &mut self.mb_f;
+            gather(&roll.logp, old_logp);
+            gather(&roll.adv, adv);
+            gather(&roll.ret, ret);
+            gather(&roll.values[..t_len * e_all * n], old_v);
+            self.mb_act.clear();
+            for t in 0..t_len {
+                for &env in envs {
+                    self.mb_act.push(roll.actions[(t * e_all + env) * n + i]);
+                }
+            }
+            if self.cfg.value_norm {
+                self.value_norm[i].update(ret);
+                self.value_norm[i].normalize(ret);
+            }
+            let (ya, yc) = match (msg, self.comm_nets.get(i).and_then(|c| c.comm_enc.as_ref())) {
+                (Some(m), Some(ce)) => {
+                    h0(&roll.h0.comm, i, &mut self.mb_hm);
+                    let d = tp.shape(m).last();
+                    let m = tp.reshape(m, &[t_len, b, d]);
+                    let hm = tp.input(&self.mb_hm, &[b, h]);
+                    let (_, cs) = ce.forward(tp, p, m, hm, Some(cont));
+                    let cs = tp.reshape(cs, &[rows, h]);
+                    (tp.concat(&[cs, enc_obs[i]]), tp.concat(&[cs, enc_joint[i]]))
+                }
+                _ => (enc_obs[i], enc_joint[i]),
+            };
+            let y = nt.act_head.forward(tp, p, ya);
+            let logits = nt.act_out.forward(tp, p, y, Act::None);
+            let lp = tp.log_softmax(logits);
+            let acts = tp.ids(&self.mb_act);
+            let logp = tp.gather(lp, acts);
+            let (surr, ratio) = clipped_surrogate(tp, logp, old_logp, adv, clip);
+            let actor = tp.scale(surr, -1.0);
+            let ent = tp.entropy(logits);
+            let ent = tp.mean(ent);
+            st.clip_frac += tp
+                .value(ratio)
+                .iter()
+                .filter(|&&r| (r - 1.0).abs() > clip)
+                .count() as f64
+                / rows as f64;
+            let yc = nt.val_head.forward(tp, p, yc);
+            let v = nt.val_out.forward(tp, p, yc, Act::None);
+            let v = tp.reshape(v, &[rows]);
+            let value = value_loss(tp, v, old_v, ret, clip, self.cfg.huber_delta as f32);
+            st.actor_loss += tp.value(actor)[0] as f64;
+            st.value_loss += tp.value(value)[0] as f64;
+            st.entropy += tp.value(ent)[0] as f64;
+            let e_term = tp.scale(ent, -(self.cfg.entropy_coef as f32));
+            actor_terms.push(tp.add(actor, e_term));
+            value_terms.push(value);
+        }
+        let mean_of = |tp: &mut Tape, xs: &[Var]| {
+            let mut acc = xs[0];
+            for &x in &xs[1..] {
+                acc = tp.add(acc, x);
+            }
+            tp.scale(acc, 1.0 / xs.len() as f32)
+        };
+        let l_actor = mean_of(tp, &actor_terms);
+        let l_value = mean_of(tp, &value_terms);
+        // language losses on a sample of (step, env, agent) items (seed-code §2.4)
+        let mut lang_terms: Option<(Var, Var)> = None;
+        if comm.language_losses() {
+            let lm = self.language.as_ref().expect("language variants have one");
+            let total = rows * n;
+            let k = lm.cfg.batch_size.min(total);
+            self.items.clear();
+            self.items.extend(0..total as u32);
+            partial_shuffle(&mut self.items, k, rng);
+            self.items.truncate(k);
+            // CLIP: the critic's joint-observation encoding of item (r, i) against the
+            // encoded oracle broadcast of its environment-step r (eq. 5.1–5.4)
+            let stacked_joint = tp.concat(&enc_joint);
+            let stacked_joint = tp.reshape(stacked_joint, &[total, h]);
+            let ids = tp.ids(&self.items);
+            let je = tp.gather_rows(stacked_joint, ids);
+            gather_msgs(&roll.oracle, &mut self.msgs);
+            let mut item_msgs = Vec::with_capacity(k * n * ml);
+            let mut targets = Vec::with_capacity(k * ml);
+            for &it in &self.items {
+                let (r, i) = (it as usize / n, it as usize % n);
+                item_msgs.extend_from_slice(&self.msgs[r * n * ml..(r + 1) * n * ml]);
+                targets.extend_from_slice(&self.msgs[(r * n + i) * ml..(r * n + i + 1) * ml]);
+            }
+            let width = broadcast_batch(&item_msgs, n, ml, &mut self.tokens, &mut self.lengths);
+            let be = lm.encode_ids(tp, p, &self.tokens, &self.lengths, width);
+            let l_clip = lm.clip_loss(tp, p, je, be);
+            // captioning: each item's own context c_comm towards its own oracle message
+            let l_capt = if ctx.is_empty() {
+                tp.full(&[1], 0.0)
+            } else {
+                let stacked_ctx = tp.concat(&ctx);
+                let c = self.cfg.context_dim;
+                let stacked_ctx = tp.reshape(stacked_ctx, &[total, c]);
+                let ids = tp.ids(&self.items);
+                let cx = tp.gather_rows(stacked_ctx, ids);
+                lm.caption_loss(tp, p, cx, &targets, ml)
+            };
+            st.clip_loss = tp.value(l_clip)[0] as f64;
+            st.capt_loss = tp.value(l_capt)[0] as f64;
+            lang_terms = Some((l_clip, l_capt));
+        }
+        // total loss: Σ_k w_k L_k (eq. 5.6) with w_k = 1/|L_{k−1}| (eq. 5.7) when dynamic
+        let cur = [
+            tp.value(l_actor)[0] as f64,
+            tp.value(l_value)[0] as f64,
+            st.clip_loss,
+            st.capt_loss,
+        ];
+        let (clip_w, capt_w) = self
+            .language
+            .as_ref()
+            .map_or((1.0, 1.0), |l| (l.cfg.clip_weight, l.cfg.capt_weight));
+        let w: [f64; 4] = if self.cfg.dynamic_weights {
+            let base = if self.cfg.dynamic_weights_current {
+                cur
+            } else {
+                self.prev_losses
+            };
+            base.map(|b| {
+                if b.abs() > 1e-12 && b.is_finite() {
+                    1.0 / b.abs()
+                } else {
+                    1.0
+                }
+            })
+        } else {
+            [1.0, 1.0, clip_w, capt_w]
+        };
+        for (prev, &c) in self.prev_losses.iter_mut().zip(&cur) {
+            if c != 0.0 && c.is_finite() {
+                *prev = c;
+            }
+        }
+        st.weights = w;
+        let a = tp.scale(l_actor, w[0] as f32);
+        let v = tp.scale(l_value, w[1] as f32);
+        let mut total = tp.add(a, v);
+        if let Some((lc, lk)) = lang_terms {
+            let lc = tp.scale(lc, w[2] as f32);
+            let lk = tp.scale(lk, w[3] as f32);
+            total = tp.add(total, lc);
+            total = tp.add(total, lk);
+        }
+        let lv = tp.value(total)[0];
+        st.total_loss = lv as f64;
+        if !lv.is_finite() {
+            return Err(LearnError::NonFinite {
+                what: "MAPPO loss",
+                value: lv,
+                update: self.updates,
+            });
+        }
+        self.params.zero_grad();
+        tp.backward(total, &mut self.params);
+        for x in [
+            &mut st.actor_loss,
+            &mut st.value_loss,
+            &mut st.entropy,
+            &mut st.clip_frac,
+        ] {
+            *x /= n as f64;
+        }
+        if !step {
+            return Ok(st);
+        }
+        // per agent: clip the norm over its networks and its communication policy together
+        for k in 0..self.nets.len() {
+            let r = self.params.range(self.nets[k].first, self.nets[k].last);
+            let rc = self
+                .comm_nets
+                .get(k)
+                .map(|c| self.params.range(c.first, c.last));
+            let g = {
+                let (lo, hi) = match &rc {
+                    Some(rc) if rc.start >= r.end => {
+                        let (a, b) = self.params.grad.split_at_mut(rc.start);
+                        (&mut a[r.clone()], Some(&mut b[..rc.len()]))
+                    }
+                    _ => (&mut self.params.grad[r.clone()], None),
+                };
+                let max = self.cfg.max_grad_norm as f32;
+                match hi {
+                    Some(hi) => clip_grad_norm_multi(&mut [lo, hi], max),
+                    None => clip_grad_norm(lo, max),
+                }
+            };
+            if !g.is_finite() {
+                return Err(LearnError::NonFinite {
+                    what: "MAPPO gradient norm",
+                    value: g,
+                    update: self.updates,
+                });
+            }
+            st.grad_norm += g as f64 / self.nets.len() as f64;
+            self.adam[k].step(&mut self.params.data[r.clone()], &self.params.grad[r]);
+            if let Some(rc) = rc {
+                self.comm_adam[k].step(&mut self.params.data[rc.clone()], &self.params.grad[rc]);
+            }
+        }
+        // the language learner: its own Adam, no clipping; never stepped without language
+        // losses (Oracle+No-Language) — its gradient is zero there anyway
+        if let (Some(lm), Some(opt)) = (&self.language, &mut self.lang_adam) {
+            if comm.language_losses() {
+                let r = lm.param_range(&self.params);
+                opt.step(&mut self.params.data[r.clone()], &self.params.grad[r]);
+            }
+        }
+        Ok(st)
+    }
+
+    /// The state to checkpoint.
+    pub fn state(&self) -> MappoState {
+        MappoState {
+            params: self.params.data.clone(),
+            adam: self
+                .adam
+                .iter()
+                .chain(&self.comm_adam)
+                .chain(&self.lang_adam)
+                .map(|a| serde_json::to_string(a).expect("optimiser state serialises"))
+                .collect(),
+            value_norm: self.value_norm.clone(),
+            prev_losses: self.prev_losses,
+            updates: self.updates,
+        }
+    }
+
+    /// Restores a state of a learner built with the same settings.
+    pub fn restore(&mut self, s: MappoState) -> Result<(), LearnError> {
+        let n_opt = self.adam.len() + self.comm_adam.len() + self.lang_adam.iter().count();
+        if s.params.len() != self.params.data.len() || s.adam.len() != n_opt {
+            return Err(LearnError::Checkpoint(format!(
+                "{} parameters in the checkpoint, {} in the model",
+                s.params.len(),
+                self.params.data.len()
+            )));
+        }
+        let mut adam = s
+            .adam
+            .iter()
+            .map(|j| serde_json::from_str::<Adam>(j))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| LearnError::Checkpoint(format!("optimiser state: {e}")))?;
+        if self.lang_adam.is_some() {
+            self.lang_adam = adam.pop();
+        }
+        let comm_adam = adam.split_off(self.adam.len());
+        self.params.data = s.params;
+        self.adam = adam;
+        self.comm_adam = comm_adam;
+        self.value_norm = s.value_norm;
+        self.prev_losses = s.prev_losses;
+        self.updates = s.updates;
+        Ok(())
+    }
+
+    /// GEMM flops of one update (forward and backward of every agent's actor and critic over
+    /// the rollout, every epoch), for GFLOP/s reports.
+    pub fn update_flops(&self, t_len: usize, n_envs: usize) -> f64 {
+        let h = self.cfg.hidden as f64;
+        let k = self.cfg.n_hidden as f64;
+        let rows = (t_len * n_envs) as f64;
+        let per_agent: f64 = (0..self.layout.n_agents)
+            .map(|i| {
+                let o = self.layout.obs_dims[i] as f64;
+                let j = self.layout.joint_dim() as f64;
+                let a = self.layout.n_actions[i] as f64;
+                let mlp = |inp: f64| inp * h + (k + 1.0) * h * h;
+                let gru = 6.0 * h * h;
+                mlp(o) + gru + mlp(h) + h * a + mlp(j) + gru + mlp(h) + h
+            })
+            .sum();
+        // 2 flops per MAC, backward ≈ 2× forward
+        6.0 * per_agent * rows * self.cfg.epochs as f64
+    }
+}
+
+/// Clipped Huber value loss (MAPPO): `mean(max(huber(v − R), huber(v_old + clip(v − v_old,
+/// ±ε) − R)))` with `v` the critic's output and `R` the normalised return.
+pub fn value_loss(tp: &mut Tape, v: Var, old_v: &[f32], ret: &[f32], clip: f32, delta: f32) -> Var {
+    let rows = old_v.len();
+    let old = tp.input(old_v, &[rows]);
+    let r = tp.input(ret, &[rows]);
+    let dv = tp.sub(v, old);
+    let dv = tp.clamp(dv, -clip, clip);
+    let vc = tp.add(old, dv);
+    let l1 = tp.huber(v, r, delta);
+    let l2 = tp.huber(vc, r, delta);
+    let l = tp.maximum(l1, l2);
+    tp.mean(l)
+}
+
+/// PPO's clipped surrogate `mean(min(ρ A, clip(ρ, 1 ± ε) A))` with `ρ = exp(logp − old)`
+/// (eq. 2.23); returns it and `ρ`.
+pub fn clipped_surrogate(
+    tp: &mut Tape,
+    logp: Var,
+    old_logp: &[f32],
+    adv: &[f32],
+    clip: f32,
+) -> (Var, Var) {
+    let rows = adv.len();
+    let old = tp.input(old_logp, &[rows]);
+    let diff = tp.sub(logp, old);
+    let ratio = tp.exp(diff);
+    let a = tp.input(adv, &[rows]);
+    let s1 = tp.mul(ratio, a);
+    let rc = tp.clamp(ratio, 1.0 - clip, 1.0 + clip);
+    let s2 = tp.mul(rc, a);
+    let s = tp.minimum(s1, s2);
+    (tp.mean(s), ratio)
+}
+
+/// Where [`Mappo::act`] writes, `[E, N]` each (`sent`: `[E, N, msg_len]`, token variants).
+pub struct ActOut<'a> {
+    /// Actions.
+    pub actions: &'a mut [u32],
+    /// Their log-probabilities.
+    pub logp: &'a mut [f32],
+    /// Critic outputs.
+    pub values: &'a mut [f32],
+    /// Messages sent.
+    pub sent: Option<&'a mut [u32]>,
+}
+
+/// The first and last tensor of an LN-MLP block (registered consecutively).
+fn mlp_ids(m: &LnMlp) -> (ParamId, ParamId) {
+    (m.in_norm.weight, m.out_norm.bias)
+}
+
+/// Moves a uniform sample of `k` of `xs` to its front (partial Fisher–Yates): the language
+/// items drawn without replacement.
+fn partial_shuffle(xs: &mut [u32], k: usize, rng: &mut Rng) {
+    let n = xs.len();
+    for i in 0..k.min(n) {
+        let j = i + rng.index(n - i);
+        xs.swap(i, j);
+    }
+}
+
+fn argmax(row: &[f32]) -> usize {
+    let mut best = 0;
+    for (k, &x) in row.iter().enumerate() {
+        if x > row[best] {
+            best = k;
+        }
+    }
+    best
+}
+
+fn sample(probs: &[f64], rng: &mut Rng) -> usize {
+    let total: f64 = probs.iter().sum();
+    let mut u = rng.f64() * total;
+    for (k, &p) in probs.iter().enumerate() {
+        if u < p {
+            return k;
+        }
+        u -= p;
+    }
+    probs.len() - 1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Hand-computed: ρ = e^{ln 1.5} = 1.5 with A = 2 is clipped to 1.2·2 = 2.4 (min of 3 and
+    /// 2.4); ρ = 0.5 with A = −1 gives min(−0.5, −0.8) = −0.8; ρ = 1 with A = 4 gives 4.
+    /// Mean = (2.4 − 0.8 + 4)/3; gradient flows only through the unclipped terms.
+    #[test]
+    fn clipped_surrogate_matches_hand_values() {
+        let mut p = Params::new();
+        let id = p.add("logp", &[3]);
+        p.get_mut(id)
+            .copy_from_slice(&[1.5f32.ln(), 0.5f32.ln(), 0.0]);
+        let mut tp = Tape::new();
+        let lp = tp.param(&p, id);
+        let (s, _) = clipped_surrogate(&mut tp, lp, &[0.0, 0.0, 0.0], &[2.0, -1.0, 4.0], 0.2);
+        let v = tp.value(s)[0];
+        assert!((v - (2.4 - 0.8 + 4.0) / 3.0).abs() < 1e-6, "{v}");
+        tp.backward(s, &mut p);
+        // d/dlogp of ρA/3 = ρA/3 for the unclipped row 3; rows 1 and 2 are clipped: 0
+        let g = p.grad(id);
+        assert!(g[0].abs() < 1e-7 && g[1].abs() < 1e-7, "{g:?}");
+        assert!((g[2] - 4.0 / 3.0).abs() < 1e-6, "{g:?}");
+    }
+
+    /// Hand-computed with δ = 1: v = 1.0, v_old = 0.5, R = 2: unclipped huber(−1) = 0.5,
+    /// clipped v' = 0.7, huber(−1.3) = 1.3 − 0.5 = 0.8 → 0.8 (the max). v = 3, v_old = 2.9,
+    /// R = 0: huber(3) = 2.5 both (not clipped) → 2.5. Mean 1.65.
+    #[test]
+    fn clipped_value_loss_matches_hand_values() {
+        let mut p = Params::new();
+        let id = p.add("v", &[2]);
+        p.get_mut(id).copy_from_slice(&[1.0, 3.0]);
+        let mut tp = Tape::new();
+        let v = tp.param(&p, id);
+        let l = value_loss(&mut tp, v, &[0.5, 2.9], &[2.0, 0.0], 0.2, 1.0);
+        let x = tp.value(l)[0];
+        assert!((x - 1.65).abs() < 1e-5, "{x}");
+        tp.backward(l, &mut p);
+        // row 1: the clipped branch wins and is flat in v: 0; row 2: d huber(3)/dv = δ = 1, /2
+        let g = p.grad(id);
+        assert!(g[0].abs() < 1e-6 && (g[1] - 0.5).abs() < 1e-6, "{g:?}");
+    }
+}

@@ -1,0 +1,494 @@
+//! MAPPO learns small tasks within a fixed seed budget, and its runs are reproducible.
+
+use chorus_learn::comm::language::LanguageConfig;
+use chorus_learn::onpolicy::{OnPolicySetup, OnPolicyTrainer};
+use chorus_learn::ppo::mappo::Comm;
+use chorus_learn::ppo::MappoConfig;
+use chorus_learn::{EpisodeStats, LearnError};
+
+fn trainer(env: &str, preset: &str, cfg: MappoConfig, seed: u64) -> OnPolicyTrainer {
+    trainer_comm(env, preset, cfg, Comm::None, seed)
+}
+
+fn trainer_comm(
+    env: &str,
+    preset: &str,
+    cfg: MappoConfig,
+    comm: Comm,
+    seed: u64,
+) -> OnPolicyTrainer {
+    let setup = OnPolicySetup {
+        mappo: cfg,
+        comm,
+        language: LanguageConfig::default(),
+        frames: 1_000_000,
+        seed,
+    };
+    let (env, preset) = (env.to_string(), preset.to_string());
+    OnPolicyTrainer::new(
+        move || {
+            chorus_zoo::make(&env, Some(&preset)).map_err(|e| LearnError::Checkpoint(e.to_string()))
+        },
+        &setup,
+    )
+    .unwrap()
+}
+
+fn mean_return(eps: &[EpisodeStats]) -> f64 {
+    eps.iter().map(|e| e.return_ext).sum::<f64>() / eps.len().max(1) as f64
+}
+
+/// Two predators on ma-gym's 5×5 grid: a random team collects step costs and −0.5 penalties
+/// (about −5 per episode); within 80 updates of 16 × 100 steps MAPPO's team stops paying them
+/// (the mean return of the last 10 rollouts is at least 2 above that of the first 3). Whether
+/// it then learns to capture, or to stay away from the prey (the local optimum the thesis
+/// reports on 15×15, Fig. B.1), depends on the budget; this test asserts only the improvement.
+#[test]
+fn mappo_improves_on_predator_prey_5x5() {
+    let cfg = MappoConfig {
+        hidden: 32,
+        n_envs: 16,
+        rollout_len: 100,
+        epochs: 4,
+        warmup_steps: 0,
+        lr: 1e-3,
+        ..MappoConfig::default()
+    };
+    let mut tr = trainer("predator_prey", "magym-5x5", cfg, 1);
+    let mut first = Vec::new();
+    for _ in 0..3 {
+        tr.train_rollout(&mut first).unwrap();
+    }
+    let mut last = Vec::new();
+    for k in 3..80 {
+        let mut eps = Vec::new();
+        tr.train_rollout(&mut eps).unwrap();
+        if k >= 70 {
+            last.extend(eps);
+        }
+    }
+    let (f, l) = (mean_return(&first), mean_return(&last));
+    eprintln!("first 3 rollouts {f:.2}, last 10 rollouts {l:.2}");
+    assert!(l > f + 2.0, "first {f:.2} last {l:.2}");
+}
+
+/// Same seed and settings, same numbers.
+#[test]
+fn mappo_is_deterministic() {
+    let cfg = MappoConfig {
+        hidden: 16,
+        n_envs: 4,
+        rollout_len: 30,
+        epochs: 2,
+        ..MappoConfig::default()
+    };
+    let run = || {
+        let mut tr = trainer("predator_prey", "magym-5x5", cfg.clone(), 5);
+        let mut eps = Vec::new();
+        let mut losses = Vec::new();
+        for _ in 0..3 {
+            let st = tr.train_rollout(&mut eps).unwrap();
+            losses.push((st.actor_loss, st.value_loss, st.entropy));
+        }
+        (eps, losses, tr.learner.params.data.clone())
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a.0, b.0);
+    assert_eq!(a.1, b.1);
+    assert_eq!(a.2, b.2);
+}
+
+/// The one-step penalty game with k = 0 (no miscoordination cost): both agents must pick the
+/// same corner action for 10; MAPPO's greedy joint policy reaches 10.
+#[test]
+fn mappo_solves_the_penalty_game_without_penalty() {
+    let cfg = MappoConfig {
+        hidden: 16,
+        n_envs: 32,
+        rollout_len: 8,
+        epochs: 4,
+        warmup_steps: 0,
+        lr: 3e-3,
+        ..MappoConfig::default()
+    };
+    let mut tr = trainer("penalty", "k0", cfg, 3);
+    let mut eps = Vec::new();
+    for k in 0..150 {
+        eps.clear();
+        let st = tr.train_rollout(&mut eps).unwrap();
+        if k % 25 == 0 {
+            eprintln!(
+                "update {k}: return {:.2} entropy {:.3}",
+                mean_return(&eps),
+                st.entropy
+            );
+        }
+    }
+    let mut env = chorus_zoo::make("penalty", Some("k0")).unwrap();
+    let r = tr.evaluate(env.as_mut(), 7).return_ext;
+    eprintln!("greedy {r}, training mean {:.2}", mean_return(&eps));
+    assert!((r - 10.0).abs() < 1e-6, "greedy return {r}");
+}
+
+/// Every communication variant runs a few updates on Predator-Prey, deterministically, and the
+/// language variants report message accuracy.
+#[test]
+fn every_comm_variant_trains() {
+    let cfg = MappoConfig {
+        hidden: 16,
+        n_envs: 4,
+        rollout_len: 20,
+        epochs: 2,
+        context_dim: 4,
+        dynamic_weights: true,
+        ..MappoConfig::default()
+    };
+    for comm in [
+        Comm::NoComm,
+        Comm::Language,
+        Comm::Oracle,
+        Comm::EmergentContinuous,
+        Comm::Observations,
+        Comm::NoCommLanguage,
+        Comm::OracleNoLanguage,
+    ] {
+        let run = || {
+            let mut tr = trainer_comm("predator_prey", "thesis-9x9", cfg.clone(), comm, 2);
+            let mut eps = Vec::new();
+            let mut out = Vec::new();
+            for _ in 0..2 {
+                let st = tr.train_rollout(&mut eps).unwrap();
+                out.push((st.actor_loss, st.value_loss, st.clip_loss, st.capt_loss));
+                assert!(st.actor_loss.is_finite() && st.value_loss.is_finite());
+                assert_eq!(
+                    st.clip_loss != 0.0,
+                    comm.language_losses(),
+                    "{comm:?}: clip loss {}",
+                    st.clip_loss
+                );
+            }
+            if comm == Comm::Language {
+                assert!(tr.last_accuracy.messages > 0);
+            }
+            let mut env = chorus_zoo::make("predator_prey", Some("thesis-9x9")).unwrap();
+            let ev = tr.evaluate(env.as_mut(), 3);
+            assert_eq!(
+                ev.message_accuracy.is_nan(),
+                comm != Comm::Language,
+                "{comm:?}"
+            );
+            (out, tr.learner.params.data.clone())
+        };
+        let (a, b) = (run(), run());
+        assert_eq!(a, b, "{comm:?} is not deterministic");
+    }
+}
+
+fn tiny(comm: Comm, lang: LanguageConfig) -> OnPolicyTrainer {
+    // H = 16: with fewer units, a row whose ReLUs are all off makes the next layer norm divide
+    // by √ε, and finite differences cross that kink
+    let cfg = MappoConfig {
+        hidden: 16,
+        n_hidden: 1,
+        n_envs: 2,
+        rollout_len: 4,
+        epochs: 1,
+        context_dim: 3,
+        value_norm: false,
+        dynamic_weights: false,
+        warmup_steps: 0,
+        ..MappoConfig::default()
+    };
+    let setup = OnPolicySetup {
+        mappo: cfg,
+        comm,
+        language: lang,
+        frames: 1000,
+        seed: 9,
+    };
+    let mut tr = OnPolicyTrainer::new(
+        || {
+            chorus_zoo::make("predator_prey", Some("thesis-9x9"))
+                .map_err(|e| LearnError::Checkpoint(e.to_string()))
+        },
+        &setup,
+    )
+    .unwrap();
+    // a few updates first, so that the policy is not at its initial symmetric point
+    let mut eps = Vec::new();
+    tr.train_rollout(&mut eps).unwrap();
+    tr.collect(&mut eps).unwrap();
+    tr
+}
+
+fn tiny_lang() -> LanguageConfig {
+    LanguageConfig {
+        embed_dim: 3,
+        hidden: 4,
+        batch_size: 100_000,
+        ..LanguageConfig::default()
+    }
+}
+
+/// Central finite differences of [`OnPolicyTrainer::probe_loss`] on three entries of every
+/// parameter tensor against `grad`: `(entries checked, mismatches)`.
+fn fd_mismatches(
+    tr: &mut OnPolicyTrainer,
+    grad: &[f32],
+) -> (usize, Vec<(String, usize, f64, f64)>) {
+    let names: Vec<(String, usize, usize)> = tr
+        .learner
+        .params
+        .infos()
+        .iter()
+        .map(|i| (i.name.clone(), i.offset, i.len))
+        .collect();
+    let (mut checked, mut bad) = (0, Vec::new());
+    for (name, off, len) in &names {
+        let step = (len / 3).max(1);
+        for j in (*off..off + len).step_by(step).take(3) {
+            let x = tr.learner.params.data[j];
+            let h = 1e-3 * x.abs().max(1.0);
+            tr.learner.params.data[j] = x + h;
+            let lp = tr.probe_loss(4).unwrap().total_loss;
+            tr.learner.params.data[j] = x - h;
+            let lm = tr.probe_loss(4).unwrap().total_loss;
+            tr.learner.params.data[j] = x;
+            let num = (lp - lm) / (2.0 * h as f64);
+            let ana = grad[j] as f64;
+            checked += 1;
+            if (num - ana).abs() > 3e-3 + 5e-2 * num.abs().max(ana.abs()) {
+                bad.push((name.clone(), j - off, ana, num));
+            }
+        }
+    }
+    (checked, bad)
+}
+
+/// The whole loss of a language-agent update (PPO actor and value terms of all four agents,
+/// the communication encoders reading the encoded broadcast, CLIP and captioning) has the
+/// gradient of its central finite differences (within 3e-3 + 5% relative), on a tiny model,
+/// for three entries of every tensor; the same for Emergent-Continuous, whose messages couple
+/// the agents' graphs. A gradient off by 30% fails the same comparison.
+#[test]
+fn whole_update_gradients_match_finite_differences() {
+    for comm in [Comm::Language, Comm::EmergentContinuous] {
+        let mut tr = tiny(comm, tiny_lang());
+        let base = tr.probe_loss(4).unwrap();
+        assert!(base.total_loss.is_finite());
+        let grad = tr.learner.params.grad.clone();
+        let (checked, bad) = fd_mismatches(&mut tr, &grad);
+        assert!(checked > 100, "{comm:?}: {checked}");
+        assert!(
+            bad.is_empty(),
+            "{comm:?}: {} of {checked} wrong: {:?}",
+            bad.len(),
+            &bad[..bad.len().min(6)]
+        );
+        if comm == Comm::Language {
+            let wrong: Vec<f32> = grad.iter().map(|g| g * 1.3).collect();
+            let (_, bad) = fd_mismatches(&mut tr, &wrong);
+            assert!(
+                bad.len() > checked / 10,
+                "a wrong gradient passed: {}",
+                bad.len()
+            );
+        }
+    }
+}
+
+/// Each variant sends gradients where the thesis says (seed-code §2.4 "Gradient paths"):
+/// Oracle+No-Language gives the language modules none; Language's RL loss reaches the language
+/// encoder but not the speaker (its messages are token ids); Emergent-Continuous's speaker
+/// learns from the listeners' RL loss; No-Comm+Language trains the language modules only
+/// through the language losses.
+#[test]
+fn each_variant_wires_the_right_gradients() {
+    let groups = |comm: Comm, lang: LanguageConfig| {
+        let mut tr = tiny(comm, lang);
+        tr.probe_loss(1).unwrap();
+        tr.learner.grad_groups()
+    };
+    let [spk, enc, lang_enc, dec, clip] = groups(Comm::OracleNoLanguage, tiny_lang());
+    assert!(enc > 0.0, "the communication encoders learn from RL");
+    assert_eq!((spk, lang_enc, dec, clip), (0.0, 0.0, 0.0, 0.0));
+    // Language with both language losses weighted 0: only the RL loss is left
+    let rl_only = LanguageConfig {
+        capt_weight: 0.0,
+        clip_weight: 0.0,
+        ..tiny_lang()
+    };
+    let [spk, enc, lang_enc, dec, clip] = groups(Comm::Language, rl_only);
+    assert!(
+        enc > 0.0 && lang_enc > 0.0,
+        "RL reaches the language encoder: {lang_enc}"
+    );
+    assert_eq!(
+        (spk, dec, clip),
+        (0.0, 0.0, 0.0),
+        "no RL gradient to the speaker"
+    );
+    // and with them, the speaker, decoder and CLIP encoder learn
+    let [spk, _, lang_enc, dec, clip] = groups(Comm::Language, tiny_lang());
+    assert!(spk > 0.0 && lang_enc > 0.0 && dec > 0.0 && clip > 0.0);
+    let [spk, enc, _, _, _] = groups(Comm::EmergentContinuous, tiny_lang());
+    assert!(
+        spk > 0.0 && enc > 0.0,
+        "the speaker learns through the listeners"
+    );
+    let [spk, enc, lang_enc, dec, clip] = groups(Comm::NoCommLanguage, tiny_lang());
+    assert_eq!(enc, 0.0);
+    assert!(spk > 0.0 && lang_enc > 0.0 && dec > 0.0 && clip > 0.0);
+}
+
+/// A one-step referential game: the speaker (agent 0) sees one of `K` targets as a one-hot,
+/// the listener (agent 1) sees nothing and must pick the target (reward 1, else 0). The
+/// oracle describes the speaker's view with the target's word and the listener's with nothing,
+/// so only agents that communicate can beat chance (1/K).
+struct Referential {
+    spec: chorus_env::EnvSpec,
+    target: usize,
+    rng: chorus_rng::Rng,
+    oracle: RefOracle,
+}
+
+const K: usize = 4;
+
+struct RefOracle;
+
+impl chorus_env::Oracle for RefOracle {
+    fn vocab(&self) -> &[&'static str] {
+        &["<SOS>", "<EOS>", "t0", "t1", "t2", "t3"]
+    }
+    fn max_len(&self) -> usize {
+        1
+    }
+    fn describe(&self, obs: &[f32], out: &mut [u32]) -> usize {
+        out.fill(0);
+        match obs.iter().position(|&x| x > 0.5) {
+            Some(k) => {
+                out[0] = 2 + k as u32;
+                out[1] = 1;
+                1
+            }
+            None => {
+                out[0] = 1;
+                0
+            }
+        }
+    }
+}
+
+impl Referential {
+    fn new() -> Referential {
+        let mut spec = chorus_env::EnvSpec::uniform("referential", 2, K, K, 1);
+        spec.n_actions = vec![1, K];
+        Referential {
+            spec,
+            target: 0,
+            rng: chorus_rng::Rng::new(0),
+            oracle: RefOracle,
+        }
+    }
+    fn observe(&self, obs: &mut [f32]) {
+        obs.fill(0.0);
+        obs[self.target] = 1.0;
+    }
+}
+
+impl chorus_env::Env for Referential {
+    fn spec(&self) -> &chorus_env::EnvSpec {
+        &self.spec
+    }
+    fn reset(&mut self, seed: u64, obs: &mut [f32]) {
+        self.rng = chorus_rng::Rng::new(seed);
+        self.target = self.rng.index(K);
+        self.observe(obs);
+    }
+    fn step(&mut self, a: &[usize], obs: &mut [f32], r: &mut [f32]) -> chorus_env::StepOutcome {
+        let rew = if a[1] == self.target { 1.0 } else { 0.0 };
+        r.fill(rew);
+        self.observe(obs);
+        chorus_env::StepOutcome {
+            team_reward: rew,
+            terminated: true,
+            truncated: false,
+        }
+    }
+    fn state_json(&self) -> serde_json::Value {
+        serde_json::json!({ "target": self.target })
+    }
+    fn reset_to_json(
+        &mut self,
+        s: &serde_json::Value,
+        seed: u64,
+        obs: &mut [f32],
+    ) -> Result<(), chorus_env::EnvError> {
+        self.rng = chorus_rng::Rng::new(seed);
+        self.target = s["target"].as_u64().unwrap_or(0) as usize % K;
+        self.observe(obs);
+        Ok(())
+    }
+    fn oracle(&self) -> Option<&dyn chorus_env::Oracle> {
+        Some(&self.oracle)
+    }
+    fn render(&self) -> chorus_env::Frame {
+        chorus_env::Frame::new(1, 1, chorus_env::Rgb(0, 0, 0))
+    }
+}
+
+/// Mean team reward of the last 5 of 120 updates of 64 one-step episodes each, seed 1, and
+/// the ε of the ε-oracle at the end.
+fn referential_score(comm: Comm) -> (f64, f64) {
+    let cfg = MappoConfig {
+        hidden: 16,
+        n_envs: 64,
+        rollout_len: 1,
+        epochs: 4,
+        context_dim: 4,
+        lr: 3e-3,
+        warmup_steps: 0,
+        eps_steps: 4000,
+        ..MappoConfig::default()
+    };
+    let setup = OnPolicySetup {
+        mappo: cfg,
+        comm,
+        language: LanguageConfig {
+            hidden: 16,
+            lr: 0.01,
+            batch_size: 128,
+            ..LanguageConfig::default()
+        },
+        frames: 120 * 64,
+        seed: 1,
+    };
+    let mut tr = OnPolicyTrainer::new(|| Ok(Box::new(Referential::new())), &setup).unwrap();
+    let mut last = Vec::new();
+    for k in 0..120 {
+        let mut eps = Vec::new();
+        tr.train_rollout(&mut eps).unwrap();
+        if k >= 115 {
+            last.extend(eps);
+        }
+    }
+    (mean_return(&last), tr.eps)
+}
+
+/// The referential game is solved (≥ 0.9) by the Language agents (generated messages once ε
+/// has decayed: ε < 0.03 over the last updates) and by Emergent-Continuous, and not by No
+/// Communication (≤ 0.4; chance is 0.25). Emergent-Discrete is not implemented yet.
+#[test]
+fn referential_game_needs_communication() {
+    let (lang, eps) = referential_score(Comm::Language);
+    assert!(
+        eps < 0.03,
+        "the language agents still hear the oracle: ε = {eps}"
+    );
+    let (cont, _) = referential_score(Comm::EmergentContinuous);
+    let (none, _) = referential_score(Comm::NoComm);
+    eprintln!("language {lang:.3} emergent-continuous {cont:.3} no-comm {none:.3}");
+    assert!(lang >= 0.9, "language {lang}");
+    assert!(cont >= 0.9, "emergent-continuous {cont}");
+    assert!(none <= 0.4, "no-comm {none}");
+}
