@@ -397,9 +397,10 @@ fn one_thread_and_two_give_the_same_csvs() {
     assert_eq!(csvs[0], csvs[1], "CSVs depend on the thread count");
 }
 
-/// MAPPO through the same workflow: a run stopped between rollouts resumes to the same CSVs
-/// (the environments' unfinished episodes, their generators and the recurrent states are in
-/// the checkpoint), and eval/render work on its folder.
+/// MAPPO (the Language agents of `predator_prey.toml`) through the same workflow: a run stopped
+/// between rollouts resumes to the same CSVs (the environments' unfinished episodes, their
+/// generators and the recurrent states are in the checkpoint), and eval/render work on its
+/// folder.
 #[test]
 fn mappo_run_resumes_to_the_same_csvs() {
     let d = scratch("mappo");
@@ -449,13 +450,15 @@ fn mappo_run_resumes_to_the_same_csvs() {
         .unwrap();
     assert!(!o.status.success());
     ok(&["train", "--resume", b.to_str().unwrap(), "--quiet"]);
-    for f in ["episodes.csv", "eval.csv"] {
+    for f in ["episodes.csv", "eval.csv", "updates.csv"] {
         let x = read(&a.join(f));
         assert!(x.lines().count() > 3, "{f} too short");
         assert_eq!(x, read(&b.join(f)), "{f} differs after stop + resume");
     }
+    assert!(read(&a.join("eval.csv"))
+        .starts_with("step,return_mean,return_std,success_rate,message_accuracy\n"));
     let info: serde_json::Value = serde_json::from_str(&read(&a.join("run.json"))).unwrap();
-    assert_eq!(info["algorithm"], "no-comm");
+    assert_eq!(info["algorithm"], "language");
     assert_eq!(info["config"]["mappo"]["n_envs"], 8);
     let line = ok(&["eval", b.to_str().unwrap(), "--episodes", "3"]);
     assert!(line.contains("3 greedy episodes"), "{line}");
@@ -472,4 +475,12 @@ fn mappo_run_resumes_to_the_same_csvs() {
     bad.extend(["--set".into(), "algo.intrinsic=rnd".into()]);
     let e = fails(&bad.iter().map(|s| s.as_str()).collect::<Vec<_>>());
     assert!(e.contains("algo.intrinsic"), "{e}");
+    // the unfinished variant is refused by name
+    let mut bad = args(&d.join("d"));
+    bad.extend(["--set".into(), "algo.comm=emergent-discrete".into()]);
+    let e = fails(&bad.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    assert!(
+        e.contains("algo.comm") && e.contains("emergent-discrete"),
+        "{e}"
+    );
 }

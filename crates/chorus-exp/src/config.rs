@@ -96,7 +96,7 @@ pub struct AlgoConfig {
     pub name: LearnerName,
     /// MAPPO's communication (thesis Table 5.1): `none` (plain MAPPO), `no-comm`, `language`,
     /// `oracle`, `emergent-continuous`, `observations`, `no-comm+language`,
-    /// `oracle+no-language` (`none`). `emergent-discrete` is not implemented yet.
+    /// `oracle+no-language` (`none`). `emergent-discrete` is not finished and is rejected.
     pub comm: Comm,
     /// `none`, `rnd`, `noveld`, `e3b` or `e2s-noveld` (`none`).
     pub intrinsic: IntrinsicAlgo,
@@ -361,6 +361,12 @@ impl Config {
                 return Err(bad(
                     "algo.intrinsic",
                     "is not implemented for `algo.name = \"mappo\"` yet (only the value-based learners take intrinsic rewards)",
+                ));
+            }
+            if self.algo.comm == Comm::EmergentDiscrete {
+                return Err(bad(
+                    "algo.comm",
+                    "`emergent-discrete` is not finished: its straight-through speaker does not yet learn the referential test game (see the README)",
                 ));
             }
             self.mappo.validate().map_err(|e| ConfigError::Invalid {

@@ -433,7 +433,8 @@ fn read_final_message_accuracy(dir: &Path) -> Option<f64> {
         .split(',')
         .position(|h| h == "message_accuracy")?;
     let last = lines.rfind(|l| !l.trim().is_empty())?;
-    last.split(',').nth(col)?.parse().ok()
+    let v: f64 = last.split(',').nth(col)?.parse().ok()?;
+    v.is_finite().then_some(v)
 }
 
 /// `(step, message_exact)` of every update of a language run (`updates.csv`).

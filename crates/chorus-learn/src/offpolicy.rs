@@ -61,8 +61,9 @@ pub struct EpisodeStats {
     pub max_reward: f32,
     /// Whether it ended in a terminal state (not by the step limit).
     pub terminated: bool,
-    /// Fraction of the agents' generated messages equal to the oracle's (language agents'
-    /// evaluation episodes; NaN or 0 otherwise).
+    /// Fraction of the agents' generated messages equal to the oracle's in a language agent's
+    /// evaluation episode; NaN in other agents' evaluation episodes, 0 in training episodes
+    /// (whose message accuracy `updates.csv` reports per rollout).
     pub message_accuracy: f64,
 }
 

@@ -346,7 +346,7 @@ impl OnPolicyTrainer {
                         length: self.ep_len[b],
                         max_reward: self.ep_max[b],
                         terminated: out.terminated,
-                        message_accuracy: f64::NAN,
+                        message_accuracy: 0.0,
                     });
                     self.ep_ret[b] = 0.0;
                     self.ep_len[b] = 0;

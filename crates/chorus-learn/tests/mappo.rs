@@ -151,6 +151,7 @@ fn every_comm_variant_trains() {
         Comm::Observations,
         Comm::NoCommLanguage,
         Comm::OracleNoLanguage,
+        Comm::EmergentDiscrete,
     ] {
         let run = || {
             let mut tr = trainer_comm("predator_prey", "thesis-9x9", cfg.clone(), comm, 2);
@@ -440,6 +441,10 @@ impl chorus_env::Env for Referential {
 /// Mean team reward of the last 5 of 120 updates of 64 one-step episodes each, seed 1, and
 /// the ε of the ε-oracle at the end.
 fn referential_score(comm: Comm) -> (f64, f64) {
+    referential_score_n(comm, 120)
+}
+
+fn referential_score_n(comm: Comm, updates: usize) -> (f64, f64) {
     let cfg = MappoConfig {
         hidden: 16,
         n_envs: 64,
@@ -460,15 +465,15 @@ fn referential_score(comm: Comm) -> (f64, f64) {
             batch_size: 128,
             ..LanguageConfig::default()
         },
-        frames: 120 * 64,
+        frames: updates as u64 * 64,
         seed: 1,
     };
     let mut tr = OnPolicyTrainer::new(|| Ok(Box::new(Referential::new())), &setup).unwrap();
     let mut last = Vec::new();
-    for k in 0..120 {
+    for k in 0..updates {
         let mut eps = Vec::new();
         tr.train_rollout(&mut eps).unwrap();
-        if k >= 115 {
+        if k + 5 >= updates {
             last.extend(eps);
         }
     }

@@ -531,6 +531,108 @@ impl LanguageModel {
         (t.reshape(all, &[max_len, b, v]), ids)
     }
 
+    /// The emergent-discrete speaker in an update: teacher-forced on the tokens it sent in the
+    /// rollout (`sent: [B, l]` ids), with straight-through rows: each row's value is the
+    /// one-hot of the sent token, its gradient that of `softmax(logits)` under the current
+    /// parameters (the straight-through softmax estimator: it raises the probability of the
+    /// token that was sent when the listeners' loss favours it; a fresh Gumbel sample here
+    /// would not be the one the rollout drew). The next input is that row embedded by
+    /// `onehot · table`. Returns `[l, B, V]` time-major rows, differentiable w.r.t. `context:
+    /// [B, C]` and the decoder. The learned temperature shapes only the rollout's sampling.
+    pub fn straight_through(
+        &self,
+        t: &mut Tape,
+        p: &Params,
+        context: Var,
+        sent: &[u32],
+        l: usize,
+        rng: &mut Rng,
+    ) -> Var {
+        let b = t.shape(context).rows();
+        let v = self.vocab;
+        assert_eq!(sent.len(), b * l, "straight_through: sent must be [B, l]");
+        let _ = rng;
+        let d = self.decoder_leaves(t, p);
+        let sos = push_ids(t, b, |_| SOS);
+        let mut x = t.embedding(d.emb, sos);
+        let mut h = context;
+        let mut steps = Vec::with_capacity(l);
+        let mut hard = vec![0.0f32; b * v];
+        for s in 0..l {
+            h = t.gru_cell(x, h, d.w_ih, d.w_hh, d.b_ih, d.b_hh);
+            let logits = t.linear(h, d.out_w, d.out_b, Act::None);
+            let soft = t.softmax(logits);
+            hard.fill(0.0);
+            for r in 0..b {
+                hard[r * v + sent[r * l + s] as usize] = 1.0;
+            }
+            let hv = t.input(&hard, &[b, v]);
+            let ds = t.detach(soft);
+            let diff = t.sub(soft, ds);
+            let tok = t.add(diff, hv);
+            steps.push(t.reshape(tok, &[1, b * v]));
+            x = t.matmul(tok, d.emb, false, false);
+        }
+        let all = t.concat(&steps);
+        t.reshape(all, &[l, b, v])
+    }
+
+    /// The broadcasts of differentiable token rows: `tokens[i]` is agent `i`'s `[l, B, V]`
+    /// (from [`LanguageModel::straight_through`]) and `ids` the sent ids `[B, N, l]`; each
+    /// broadcast is every agent's rows up to its EOS, in agent order, then one constant EOS row,
+    /// zero-padded. Returns `([width, B, V]` time-major, `lengths)`, ready for
+    /// [`LanguageModel::encode_onehot`].
+    pub fn broadcast_rows(
+        &self,
+        t: &mut Tape,
+        tokens: &[Var],
+        ids: &[u32],
+        l: usize,
+    ) -> (Var, Vec<usize>) {
+        let n = tokens.len();
+        let v = self.vocab;
+        let b = ids.len() / (n * l);
+        // all agents' rows in one table: row (s·B + r)·N + i
+        let flat: Vec<Var> = tokens.iter().map(|&x| t.reshape(x, &[l * b, v])).collect();
+        let table = t.concat(&flat);
+        let table = t.reshape(table, &[l * b * n, v]);
+        let mut srcs: Vec<Vec<usize>> = Vec::with_capacity(b);
+        for r in 0..b {
+            let mut row = Vec::new();
+            for i in 0..n {
+                let m = &ids[(r * n + i) * l..(r * n + i + 1) * l];
+                for (s, &id) in m.iter().enumerate() {
+                    if id == EOS {
+                        break;
+                    }
+                    if id != PAD {
+                        row.push((s * b + r) * n + i);
+                    }
+                }
+            }
+            srcs.push(row);
+        }
+        let lengths: Vec<usize> = srcs.iter().map(|s| s.len() + 1).collect();
+        let width = lengths.iter().copied().max().unwrap_or(1);
+        let mut gather = vec![0u32; width * b];
+        let mut mask = vec![0.0f32; width * b * v];
+        let mut eos = vec![0.0f32; width * b * v];
+        for (r, src) in srcs.iter().enumerate() {
+            for (pos, &k) in src.iter().enumerate() {
+                gather[pos * b + r] = k as u32;
+                mask[(pos * b + r) * v..(pos * b + r + 1) * v].fill(1.0);
+            }
+            eos[(src.len() * b + r) * v + EOS as usize] = 1.0;
+        }
+        let gid = t.ids(&gather);
+        let g = t.gather_rows(table, gid);
+        let m = t.input(&mask, &[width * b, v]);
+        let e = t.input(&eos, &[width * b, v]);
+        let g = t.mul(g, m);
+        let y = t.add(g, e);
+        (t.reshape(y, &[width, b, v]), lengths)
+    }
+
     /// The symmetric CLIP loss of eq. 5.1–5.4 as the authors compute it: the cosine
     /// similarities between `V(joint_enc)` (the [`LanguageModel::clip_obs`] LN-MLP on the
     /// critic's joint-observation encoding `[B, H]`) and the encoded broadcasts

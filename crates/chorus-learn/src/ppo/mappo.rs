@@ -229,6 +229,11 @@ pub enum Comm {
     /// Every agent's raw observation broadcast.
     #[serde(rename = "observations")]
     Observations,
+    /// Token sentences sampled by each speaker's decoder with a straight-through
+    /// Gumbel-softmax, trained end to end by the RL loss through the listeners (no language
+    /// losses; the authors' code never trained this variant, seed-code §5.13).
+    #[serde(rename = "emergent-discrete")]
+    EmergentDiscrete,
     /// No messages exchanged, language losses trained.
     #[serde(rename = "no-comm+language")]
     NoCommLanguage,
@@ -247,6 +252,7 @@ impl Comm {
             Comm::Oracle => "oracle",
             Comm::EmergentContinuous => "emergent-continuous",
             Comm::Observations => "observations",
+            Comm::EmergentDiscrete => "emergent-discrete",
             Comm::NoCommLanguage => "no-comm+language",
             Comm::OracleNoLanguage => "oracle+no-language",
         }
@@ -261,7 +267,11 @@ impl Comm {
     pub fn speaks(self) -> bool {
         matches!(
             self,
-            Comm::Language | Comm::Oracle | Comm::EmergentContinuous | Comm::NoCommLanguage
+            Comm::Language
+                | Comm::Oracle
+                | Comm::EmergentContinuous
+                | Comm::EmergentDiscrete
+                | Comm::NoCommLanguage
         )
     }
 
@@ -272,7 +282,10 @@ impl Comm {
 
     /// Whether messages are token sentences read by the language encoder.
     pub fn token_messages(self) -> bool {
-        matches!(self, Comm::Language | Comm::Oracle | Comm::OracleNoLanguage)
+        matches!(
+            self,
+            Comm::Language | Comm::Oracle | Comm::OracleNoLanguage | Comm::EmergentDiscrete
+        )
     }
 
     /// Whether the variant has a language learner (and needs the task's oracle).
@@ -969,6 +982,23 @@ impl Mappo {
                         }
                     }
                 }
+                if comm == Comm::EmergentDiscrete {
+                    // each speaker's sentence: Gumbel samples while training, greedy when not
+                    let mut gen = vec![0u32; e * l];
+                    for (i, &cv) in ctx.iter().enumerate() {
+                        if greedy {
+                            self.ctx.clear();
+                            self.ctx.extend_from_slice(t.value(cv));
+                            lm.generate(p, &mut self.gen_tape, &self.ctx, l, &mut gen);
+                        } else {
+                            gen = lm.generate_gumbel(t, p, cv, l, rng).1;
+                        }
+                        for r in 0..e {
+                            let k = (r * n + i) * l;
+                            self.msgs[k..k + l].copy_from_slice(&gen[r * l..(r + 1) * l]);
+                        }
+                    }
+                }
                 if let Some(s) = out.sent {
                     s.copy_from_slice(&self.msgs);
                 }
@@ -1254,6 +1284,25 @@ impl Mappo {
                 Self::critic_input(&self.layout, None, &self.mb_obs, rows, &mut self.mb_joint);
                 Some(tp.input(&self.mb_joint, &[rows, self.mb_joint.len() / rows]))
             }
+            Comm::EmergentDiscrete => {
+                let lm = self
+                    .language
+                    .as_ref()
+                    .expect("token variants have a language");
+                gather_msgs(&roll.sent, &mut self.msgs);
+                // each agent's sent ids [rows, ml] and straight-through rows [ml, rows, V]
+                let mut toks = Vec::with_capacity(n);
+                let mut own = vec![0u32; rows * ml];
+                for (i, &cv) in ctx.iter().enumerate() {
+                    for r in 0..rows {
+                        let k = (r * n + i) * ml;
+                        own[r * ml..(r + 1) * ml].copy_from_slice(&self.msgs[k..k + ml]);
+                    }
+                    toks.push(lm.straight_through(tp, p, cv, &own, ml, rng));
+                }
+                let (x, lengths) = lm.broadcast_rows(tp, &toks, &self.msgs, ml);
+                Some(lm.encode_onehot(tp, p, x, &lengths))
+            }
             c if c.token_messages() => {
                 let lm = self
                     .language
@@ -1488,7 +1537,7 @@ impl Mappo {
         // the language learner: its own Adam, no clipping; never stepped without language
         // losses (Oracle+No-Language) — its gradient is zero there anyway
         if let (Some(lm), Some(opt)) = (&self.language, &mut self.lang_adam) {
-            if comm.language_losses() {
+            if comm.language_losses() || comm == Comm::EmergentDiscrete {
                 let r = lm.param_range(&self.params);
                 opt.step(&mut self.params.data[r.clone()], &self.params.grad[r]);
             }
