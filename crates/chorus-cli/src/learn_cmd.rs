@@ -243,6 +243,12 @@ pub fn experiment(a: &ExperimentArgs) -> Result<()> {
         progress: true,
     };
     let summary = if a.summary_only {
+        if !out.is_dir() {
+            bail!(
+                "{}: no experiment output here (run the experiment without --summary-only first)",
+                out.display()
+            );
+        }
         let path = experiment::locate(&a.name)?;
         let f = experiment::load(&path)?;
         let (_, jobs) = experiment::plan(&path, &f, &opts)?;

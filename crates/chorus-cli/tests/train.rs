@@ -484,3 +484,20 @@ fn mappo_run_resumes_to_the_same_csvs() {
         "{e}"
     );
 }
+
+/// `--summary-only` on a folder that holds no experiment names it instead of failing on a file.
+#[test]
+fn summary_only_without_runs_names_the_folder() {
+    let d = scratch("nosummary").join("missing");
+    let e = fails(&[
+        "experiment",
+        "fig5.5",
+        "--summary-only",
+        "--out",
+        d.to_str().unwrap(),
+    ]);
+    assert!(
+        e.contains("missing") && e.contains("no experiment output"),
+        "{e}"
+    );
+}
