@@ -597,6 +597,7 @@ pub struct Mappo {
     tokens: Vec<u32>,
     lengths: Vec<usize>,
     ctx: Vec<f32>,
+    gen: Vec<u32>,
     denorm: Vec<f32>,
     denorm_final: Vec<f32>,
     probs: Vec<f64>,
@@ -765,6 +766,7 @@ impl Mappo {
             tokens: Vec::new(),
             lengths: Vec::new(),
             ctx: Vec::new(),
+            gen: Vec::new(),
             denorm: Vec::new(),
             denorm_final: Vec::new(),
             probs: Vec::new(),
@@ -836,14 +838,6 @@ impl Mappo {
         out
     }
 
-    fn net(&self, i: usize) -> &Nets {
-        if self.cfg.share_params {
-            &self.nets[0]
-        } else {
-            &self.nets[i]
-        }
-    }
-
     /// Agent `i`'s actor input rows for `rows` joint observations `[rows, N, stride]`.
     fn actor_input(
         layout: &MappoLayout,
@@ -887,10 +881,6 @@ impl Mappo {
                 out.extend((0..n).map(|j| if j == i { 1.0 } else { 0.0 }));
             }
         }
-    }
-
-    fn share_id(&self, i: usize) -> Option<usize> {
-        self.cfg.share_params.then_some(i)
     }
 
     /// One acting step for `e` environments: `obs [E, N, stride]`, `cont [E]` (0 = the episode
@@ -965,12 +955,13 @@ impl Mappo {
                     // every agent's own description, then the ε-oracle choice per agent
                     self.generated.resize(e * n * l, 0);
                     let cc = self.cfg.context_dim;
-                    let mut gen = vec![0u32; e * l];
+                    let gen = &mut self.gen;
+                    gen.resize(e * l, 0);
                     for (i, &cv) in ctx.iter().enumerate() {
                         self.ctx.clear();
                         self.ctx.extend_from_slice(t.value(cv));
                         debug_assert_eq!(self.ctx.len(), e * cc);
-                        lm.generate(p, &mut self.gen_tape, &self.ctx, l, &mut gen);
+                        lm.generate(p, &mut self.gen_tape, &self.ctx, l, gen);
                         for r in 0..e {
                             let g = &gen[r * l..(r + 1) * l];
                             let k = (r * n + i) * l;
@@ -1052,8 +1043,8 @@ impl Mappo {
         let (n, h) = (self.layout.n_agents, self.cfg.hidden);
         let share = self.cfg.share_params;
         for i in 0..n {
-            let nt = self.net(i).clone();
-            let sid = self.share_id(i);
+            let nt = if share { &self.nets[0] } else { &self.nets[i] };
+            let sid = share.then_some(i);
             let t = &mut self.tape;
             t.reset();
             t.set_frozen(true);
