@@ -429,6 +429,10 @@ fn mappo_run_resumes_to_the_same_csvs() {
             "mappo.epochs=2",
             "--set",
             "mappo.hidden=16",
+            "--set",
+            "language.dataset_size=500",
+            "--set",
+            "algo.language_stop_after=1600",
             "--quiet",
         ]
         .iter()
@@ -457,6 +461,28 @@ fn mappo_run_resumes_to_the_same_csvs() {
     }
     assert!(read(&a.join("eval.csv"))
         .starts_with("step,return_mean,return_std,success_rate,message_accuracy\n"));
+    let updates = read(&a.join("updates.csv"));
+    let header: Vec<&str> = updates.lines().next().unwrap().split(',').collect();
+    let per_agent: Vec<usize> = (0..header.len())
+        .filter(|&k| header[k].starts_with("return_agent_"))
+        .collect();
+    assert_eq!(per_agent.len(), 2, "{header:?}");
+    assert_eq!(header.last(), Some(&"sample_message"));
+    // this preset gives each predator the team reward: every per-agent return is the team's
+    let ret_col = header.iter().position(|&h| h == "return_mean").unwrap();
+    for line in updates.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let team: f64 = f[ret_col].parse().unwrap();
+        let finished: usize = f[2].parse().unwrap();
+        for &k in &per_agent {
+            let r: f64 = f[k].parse().unwrap();
+            if finished == 0 {
+                assert!(r.is_nan(), "no episode ended: {line}");
+            } else {
+                assert!((team - r).abs() < 1e-6, "{line}");
+            }
+        }
+    }
     let info: serde_json::Value = serde_json::from_str(&read(&a.join("run.json"))).unwrap();
     assert_eq!(info["algorithm"], "language");
     assert_eq!(info["config"]["mappo"]["n_envs"], 8);
@@ -483,6 +509,19 @@ fn mappo_run_resumes_to_the_same_csvs() {
         e.contains("algo.comm") && e.contains("emergent-discrete"),
         "{e}"
     );
+    // Frozen-K stops the Language variant's oracle only; a dataset needs language losses
+    for (set, key) in [
+        ("algo.comm=oracle", "algo.language_stop_after"),
+        ("algo.comm=no-comm", "language.dataset_size"),
+    ] {
+        let mut bad = args(&d.join("e"));
+        if key == "language.dataset_size" {
+            bad.extend(["--set".into(), "algo.language_stop_after=0".into()]);
+        }
+        bad.extend(["--set".into(), set.into()]);
+        let e = fails(&bad.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+        assert!(e.contains(key), "{set}: {e}");
+    }
 }
 
 /// `--summary-only` on a folder that holds no experiment names it instead of failing on a file.

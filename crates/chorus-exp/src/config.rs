@@ -105,6 +105,11 @@ pub struct AlgoConfig {
     /// Weight β of the intrinsic reward, `r = r_ext + β r_int` (thesis §4.4; 0.1, the code's
     /// default; the per-task configs set the scripts' values).
     pub beta: f64,
+    /// Frames after which the oracle stops (Language (Frozen-K), thesis §5.5.2; 0 = never,
+    /// the default): the ε-oracle decays within them, then the agents hear only generated
+    /// messages; the language losses stop and the language learner freezes, unless a language
+    /// dataset (`language.dataset_size`) keeps training them.
+    pub language_stop_after: u64,
 }
 
 impl Default for AlgoConfig {
@@ -115,6 +120,7 @@ impl Default for AlgoConfig {
             intrinsic: IntrinsicAlgo::None,
             intrinsic_mode: IntrinsicMode::Joint,
             beta: 0.1,
+            language_stop_after: 0,
         }
     }
 }
@@ -369,6 +375,18 @@ impl Config {
                     "`emergent-discrete` is not finished: its straight-through speaker does not yet learn the referential test game (see the README)",
                 ));
             }
+            if self.algo.language_stop_after > 0 && self.algo.comm != Comm::Language {
+                return Err(bad(
+                    "algo.language_stop_after",
+                    "stops the oracle of `algo.comm = \"language\"` (Frozen-K); other variants have none to stop",
+                ));
+            }
+            if self.language.dataset_size > 0 && !self.algo.comm.language_losses() {
+                return Err(bad(
+                    "language.dataset_size",
+                    "keeps examples for the language losses, which this `algo.comm` does not train",
+                ));
+            }
             self.mappo.validate().map_err(|e| ConfigError::Invalid {
                 origin: origin.into(),
                 msg: e.to_string(),
@@ -381,6 +399,11 @@ impl Config {
             }
         } else if self.algo.comm != Comm::None {
             return Err(bad("algo.comm", "needs `algo.name = \"mappo\"`"));
+        } else if self.algo.language_stop_after > 0 {
+            return Err(bad(
+                "algo.language_stop_after",
+                "needs `algo.name = \"mappo\"` and `algo.comm = \"language\"`",
+            ));
         }
         Ok(())
     }
@@ -486,6 +509,7 @@ impl Config {
             language: self.language.clone(),
             frames: self.run.frames,
             seed: self.run.seed,
+            language_stop_after: self.algo.language_stop_after,
         }
     }
 

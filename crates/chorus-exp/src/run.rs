@@ -27,6 +27,8 @@ pub const EVAL_HEADER: &str = "step,return_mean,return_std,success_rate";
 pub const EVAL_HEADER_LANG: &str = "step,return_mean,return_std,success_rate,message_accuracy";
 /// Header of `updates.csv` (MAPPO runs: one row per update).
 pub const UPDATES_HEADER: &str = "step,update,episodes,return_mean,length_mean,success_rate,message_exact,message_token_accuracy,eps,actor_loss,value_loss,entropy,clip_loss,capt_loss,w_actor,w_value,w_clip,w_capt,grad_norm,clip_frac,lr_scale,sample_message";
+/// Per-agent return columns of `updates.csv`, before `sample_message`: `return_agent_0`, ….
+pub const UPDATES_AGENT_COLUMN: &str = "return_agent_";
 
 /// Bookkeeping stored with each checkpoint.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -53,7 +55,7 @@ struct CheckpointIn {
 }
 
 /// 2: the trainer state is tagged by learner family (MAPPO added).
-const CHECKPOINT_VERSION: u32 = 2;
+const CHECKPOINT_VERSION: u32 = 3;
 
 /// What `run.json` records.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -362,7 +364,14 @@ pub fn train(
     let mut recent: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
     let mut updates_csv = if on_policy {
         let keep = (meta.updates_csv_len > 0).then_some(meta.updates_csv_len);
-        Some(Csv::open(&dir.join("updates.csv"), UPDATES_HEADER, keep)?)
+        Some(Csv::open(
+            &dir.join("updates.csv"),
+            &updates_header(match &trainer {
+                AnyTrainer::On(t) => t.spec().n_agents,
+                AnyTrainer::Off(_) => 0,
+            }),
+            keep,
+        )?)
     } else {
         None
     };
@@ -504,6 +513,18 @@ pub fn train(
     Ok(result)
 }
 
+/// The header of `updates.csv` for `n` agents: [`UPDATES_HEADER`] with one
+/// `return_agent_i` column per agent inserted before `sample_message`.
+pub fn updates_header(n: usize) -> String {
+    let base = UPDATES_HEADER.trim_end_matches(",sample_message");
+    let mut h = base.to_string();
+    for i in 0..n {
+        h.push_str(&format!(",{UPDATES_AGENT_COLUMN}{i}"));
+    }
+    h.push_str(",sample_message");
+    h
+}
+
 /// One `updates.csv` row: the rollout's finished episodes, message accuracy, ε, every loss
 /// and its dynamic weight, and a sample of the messages as text.
 fn write_update_row(
@@ -527,7 +548,7 @@ fn write_update_row(
     };
     writeln!(
         w,
-        "{},{},{},{ret},{len},{sr},{ex},{tok},{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\"",
+        "{},{},{},{ret},{len},{sr},{ex},{tok},{},{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\"",
         t.frames(),
         t.learner.updates(),
         done.len(),
@@ -544,6 +565,11 @@ fn write_update_row(
         u.grad_norm,
         u.clip_frac,
         u.lr_scale,
+        t.agent_returns
+            .iter()
+            .map(|r| r.to_string())
+            .collect::<Vec<_>>()
+            .join(","),
         t.sample_messages().replace('"', "'")
     )?;
     Ok(())

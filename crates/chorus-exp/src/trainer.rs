@@ -26,7 +26,7 @@ pub enum AnyStateRef<'a> {
     /// Off-policy.
     Off(TrainerStateRef<'a>),
     /// On-policy.
-    On(OnPolicyState),
+    On(Box<OnPolicyState>),
 }
 
 /// Owned checkpoint state, read back.
@@ -145,7 +145,7 @@ impl AnyTrainer {
     pub fn state(&self) -> AnyStateRef<'_> {
         match self {
             AnyTrainer::Off(t) => AnyStateRef::Off(t.state()),
-            AnyTrainer::On(t) => AnyStateRef::On(t.state()),
+            AnyTrainer::On(t) => AnyStateRef::On(Box::new(t.state())),
         }
     }
 

@@ -13,6 +13,7 @@ use chorus_env::{Env, EnvSpec};
 use chorus_rng::Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::comm::dataset::{Example, LanguageDataset};
 use crate::comm::eps::eps_oracle;
 use crate::comm::language::{LanguageConfig, MessageAccuracy};
 use crate::error::{invalid, LearnError};
@@ -33,6 +34,10 @@ pub struct OnPolicySetup {
     pub frames: u64,
     /// Run seed.
     pub seed: u64,
+    /// `algo.language_stop_after`: frames after which the oracle stops (Frozen-K, thesis
+    /// §5.5.2; 0 = never). The ε-oracle decays within them; without a language dataset the
+    /// language losses stop and the language learner is frozen, with one they train on.
+    pub language_stop_after: u64,
 }
 
 /// One environment copy's unfinished episode, as checkpointed.
@@ -41,6 +46,7 @@ struct CopyState {
     env: String,
     stream: Rng,
     ret: f64,
+    agent_ret: Vec<f64>,
     len: usize,
     max: f32,
 }
@@ -74,6 +80,7 @@ pub struct OnPolicyTrainer {
     obs: Vec<f32>,
     cont: Vec<f32>,
     ep_ret: Vec<f64>,
+    ep_agent_ret: Vec<f64>,
     ep_len: Vec<usize>,
     ep_max: Vec<f32>,
     actions: Vec<u32>,
@@ -90,8 +97,15 @@ pub struct OnPolicyTrainer {
     oracle: Vec<u32>,
     sent: Vec<u32>,
     eps_steps: u64,
+    stop_after: u64,
+    dataset_p: f64,
+    ds_actor: Vec<f32>,
+    ds_critic: Vec<f32>,
     /// ε of the ε-oracle at the latest rollout.
     pub eps: f64,
+    /// Each agent's return (its own rewards summed over the episode), averaged over the
+    /// episodes that finished in the latest rollout (NaN when none did).
+    pub agent_returns: Vec<f64>,
     /// Message accuracy of the latest rollout's generated messages (language).
     pub last_accuracy: MessageAccuracy,
     /// Statistics of the latest update.
@@ -137,6 +151,16 @@ impl OnPolicyTrainer {
             vocab,
             &mut init_rng,
         )?;
+        let mut learner = learner;
+        if setup.language.dataset_size > 0 && setup.comm.language_losses() && msg_len > 0 {
+            learner.dataset = Some(LanguageDataset::new(
+                setup.language.dataset_size,
+                spec.n_agents,
+                spec.obs_stride,
+                cfg.hidden,
+                msg_len,
+            ));
+        }
         let mut env_rng = rng.split();
         let streams = (0..cfg.n_envs).map(|_| env_rng.split()).collect();
         let (e, n, s, h) = (cfg.n_envs, spec.n_agents, spec.obs_stride, cfg.hidden);
@@ -145,11 +169,20 @@ impl OnPolicyTrainer {
             msg_len,
             oracle: vec![0; e * n * msg_len],
             sent: vec![0; e * n * msg_len],
-            eps_steps: if cfg.eps_steps == 0 {
-                setup.frames
-            } else {
-                cfg.eps_steps
+            eps_steps: match (cfg.eps_steps, setup.language_stop_after) {
+                (0, 0) => setup.frames,
+                (0, k) => k,
+                (s, 0) => s,
+                (s, k) => s.min(k),
             },
+            stop_after: setup.language_stop_after,
+            dataset_p: if cfg.rollout_len * cfg.n_envs == 0 {
+                0.0
+            } else {
+                setup.language.dataset_per_rollout as f64 / (cfg.rollout_len * cfg.n_envs) as f64
+            },
+            ds_actor: vec![0.0; n * h],
+            ds_critic: vec![0.0; n * h],
             eps: 1.0,
             last_accuracy: MessageAccuracy::default(),
             hidden: Hidden::zeros(n, e, h),
@@ -158,6 +191,8 @@ impl OnPolicyTrainer {
             obs: vec![0.0; e * n * s],
             cont: vec![0.0; e],
             ep_ret: vec![0.0; e],
+            ep_agent_ret: vec![0.0; e * n],
+            agent_returns: vec![f64::NAN; n],
             ep_len: vec![0; e],
             ep_max: vec![f32::NEG_INFINITY; e],
             actions: vec![0; e * n],
@@ -278,18 +313,25 @@ impl OnPolicyTrainer {
         self.roll.h0.clone_from(&self.hidden);
         let comm = self.learner.comm();
         let l = self.msg_len;
-        self.eps = if comm == Comm::Language {
+        let frozen = self.stop_after > 0 && self.frames >= self.stop_after;
+        self.learner.language_frozen = frozen;
+        self.eps = if comm == Comm::Language && !frozen {
             let c = self.learner.config();
             eps_oracle(self.frames, self.eps_steps, c.eps_smooth)
         } else {
             0.0
         };
         self.learner.take_accuracy();
+        self.agent_returns.fill(0.0);
+        let mut finished = 0usize;
         for t in 0..t_len {
             let o = t * e * stride;
             self.roll.obs[o..o + e * stride].copy_from_slice(&self.obs);
             self.roll.cont[t * e..(t + 1) * e].copy_from_slice(&self.cont);
             Self::describe(&self.envs, &self.spec, &self.obs, l, &mut self.oracle);
+            if !frozen && self.learner.dataset.is_some() {
+                self.store_examples(e);
+            }
             self.learner.act(
                 &self.obs,
                 &self.cont,
@@ -323,6 +365,12 @@ impl OnPolicyTrainer {
                 self.frames += 1;
                 self.roll.rewards[k + b * n..k + (b + 1) * n].copy_from_slice(&self.rewards);
                 self.ep_ret[b] += out.team_reward as f64;
+                for (a, &r) in self.ep_agent_ret[b * n..(b + 1) * n]
+                    .iter_mut()
+                    .zip(&self.rewards)
+                {
+                    *a += r as f64;
+                }
                 self.ep_max[b] = self.ep_max[b].max(out.team_reward);
                 self.ep_len[b] += 1;
                 let ended =
@@ -348,6 +396,15 @@ impl OnPolicyTrainer {
                         terminated: out.terminated,
                         message_accuracy: 0.0,
                     });
+                    for (m, a) in self
+                        .agent_returns
+                        .iter_mut()
+                        .zip(&mut self.ep_agent_ret[b * n..(b + 1) * n])
+                    {
+                        *m += *a;
+                        *a = 0.0;
+                    }
+                    finished += 1;
                     self.ep_ret[b] = 0.0;
                     self.ep_len[b] = 0;
                     self.ep_max[b] = f32::NEG_INFINITY;
@@ -366,6 +423,13 @@ impl OnPolicyTrainer {
                 self.roll.final_values[k..k + e * n].copy_from_slice(&self.final_values);
             }
         }
+        for m in &mut self.agent_returns {
+            *m = if finished == 0 {
+                f64::NAN
+            } else {
+                *m / finished as f64
+            };
+        }
         let o = t_len * e * stride;
         self.roll.obs[o..o + e * stride].copy_from_slice(&self.obs);
         self.roll.cont[t_len * e..].copy_from_slice(&self.cont);
@@ -374,6 +438,41 @@ impl OnPolicyTrainer {
             .values_only(&self.obs, e, &self.hidden, &mut self.values);
         self.roll.values[k..k + e * n].copy_from_slice(&self.values);
         Ok(())
+    }
+
+    /// Adds the current step of some environment copies (each with probability
+    /// `dataset_per_rollout / (rollout_len · n_envs)`) to the language dataset, with the
+    /// recurrent states the step starts from.
+    fn store_examples(&mut self, e: usize) {
+        let (n, h) = (self.spec.n_agents, self.learner.config().hidden);
+        let stride = n * self.spec.obs_stride;
+        let l = self.msg_len;
+        let Some(ds) = self.learner.dataset.as_mut() else {
+            return;
+        };
+        for b in 0..e {
+            if self.rng.f64() >= self.dataset_p {
+                continue;
+            }
+            let live = self.cont[b] != 0.0;
+            for i in 0..n {
+                let o = (i * e + b) * h;
+                let dst = i * h..(i + 1) * h;
+                if live {
+                    self.ds_actor[dst.clone()].copy_from_slice(&self.hidden.actor[o..o + h]);
+                    self.ds_critic[dst].copy_from_slice(&self.hidden.critic[o..o + h]);
+                } else {
+                    self.ds_actor[dst.clone()].fill(0.0);
+                    self.ds_critic[dst].fill(0.0);
+                }
+            }
+            ds.push(Example {
+                obs: &self.obs[b * stride..(b + 1) * stride],
+                actor: &self.ds_actor,
+                critic: &self.ds_critic,
+                messages: &self.oracle[b * n * l..(b + 1) * n * l],
+            });
+        }
     }
 
     /// Starts a greedy episode of [`Self::act_greedy`] (zero recurrent states).
@@ -496,6 +595,7 @@ impl OnPolicyTrainer {
 
     /// The state to checkpoint (call between rollouts).
     pub fn state(&self) -> OnPolicyState {
+        let n = self.spec.n_agents;
         OnPolicyState {
             learner: self.learner.state(),
             copies: (0..self.envs.len())
@@ -503,6 +603,7 @@ impl OnPolicyTrainer {
                     env: self.envs[b].state_json().to_string(),
                     stream: self.streams[b].clone(),
                     ret: self.ep_ret[b],
+                    agent_ret: self.ep_agent_ret[b * n..(b + 1) * n].to_vec(),
                     len: self.ep_len[b],
                     max: self.ep_max[b],
                 })
@@ -527,7 +628,8 @@ impl OnPolicyTrainer {
             ));
         }
         self.learner.restore(s.learner)?;
-        let stride = self.spec.n_agents * self.spec.obs_stride;
+        let n = self.spec.n_agents;
+        let stride = n * self.spec.obs_stride;
         for (b, c) in s.copies.into_iter().enumerate() {
             if s.started {
                 let v: serde_json::Value = serde_json::from_str(&c.env)
@@ -539,6 +641,9 @@ impl OnPolicyTrainer {
             }
             self.streams[b] = c.stream;
             self.ep_ret[b] = c.ret;
+            if c.agent_ret.len() == n {
+                self.ep_agent_ret[b * n..(b + 1) * n].copy_from_slice(&c.agent_ret);
+            }
             self.ep_len[b] = c.len;
             self.ep_max[b] = c.max;
         }

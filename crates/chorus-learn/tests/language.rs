@@ -7,8 +7,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use chorus_learn::comm::language::{
-    broadcast, broadcast_batch, exact_match, sentence_lengths, token_matches, LanguageConfig,
-    LanguageModel, MessageAccuracy, EOS,
+    broadcast, broadcast_batch, exact_match, posterior_gumbel, sentence_lengths, token_matches,
+    LanguageConfig, LanguageModel, MessageAccuracy, EOS,
 };
 use chorus_nn::gradcheck::{check, GradCheck};
 use chorus_nn::optim::{Adam, AdamConfig, Optimizer};
@@ -182,8 +182,9 @@ fn gumbel_decoder_into_encoder_gradients_check() {
     let ctx_grad_checked = report.checked;
     assert!(ctx_grad_checked > 100, "checked only {ctx_grad_checked}");
 
-    // the straight-through version: one-hot values, ids = their argmax with 0 after EOS, and a
-    // finite, non-zero gradient reaching the context and the temperature head
+    // the straight-through version: one-hot word rows (never <SOS> or <EOS>) for T − 1 steps,
+    // then EOS; ids = their argmax; a finite, non-zero gradient reaching the context and the
+    // temperature head
     let mut t = Tape::new();
     let mut noise = Rng::new(77);
     let c = t.param(&p, ctx);
@@ -194,17 +195,19 @@ fn gumbel_decoder_into_encoder_gradients_check() {
     for s in 0..T {
         for b in 0..B {
             let row = &vals[(s * B + b) * V..(s * B + b + 1) * V];
-            let ended = ids[b * T..b * T + s].contains(&EOS);
-            if ended {
-                assert_eq!(ids[b * T + s], 0, "id after EOS");
+            let id = ids[b * T + s];
+            if s == T - 1 {
+                assert_eq!(id, EOS, "the last token is EOS");
             } else {
-                assert_eq!(row.iter().sum::<f32>(), 1.0);
-                assert_eq!(row[ids[b * T + s] as usize], 1.0);
+                assert!(id >= 2, "a word, not <SOS>/<EOS>: {id}");
             }
+            assert_eq!(row.iter().sum::<f32>(), 1.0);
+            assert_eq!(row[id as usize], 1.0);
         }
     }
     let mut lens = Vec::new();
     sentence_lengths(&ids, T, &mut lens);
+    assert_eq!(lens, vec![T; B]);
     let enc = m.encode_onehot(&mut t, &p, tok, &lens);
     let loss = weighted_sum(&mut t, enc, &w);
     p.zero_grad();
@@ -529,4 +532,86 @@ fn config_defaults_validation_and_serde() {
     let m = LanguageModel::new(&mut p, "lang", V, 4, 5, &d, &mut Rng::new(1)).unwrap();
     p.add("after", &[2]);
     assert_eq!(m.param_range(&p), 3..p.len() - 2);
+}
+
+// ------------------------------------------------------------------ emergent-discrete update
+
+/// The update's straight-through rows reproduce the sent words exactly (and EOS last), and
+/// their conditional Gumbel noise really is conditional: `argmax(logits + g)` is the sent
+/// word on every draw, masked logits included, and the perturbed maximum has the mean of a
+/// `Gumbel(logsumexp(logits))`, `logsumexp + γ` (Euler's constant), within 0.02 over 20,000
+/// draws (its standard error is 0.009).
+#[test]
+fn straight_through_rows_and_conditional_gumbel_noise() {
+    const C: usize = 4;
+    const B: usize = 3;
+    const T: usize = 4;
+    let lc = cfg(3, 5);
+    let mut p = Params::new();
+    let m = model(&mut p, C, 6, &lc, 12);
+    let mut rng = Rng::new(3);
+    let ctx_vals = randn(B * C, &mut rng);
+    let ctx = input_param(&mut p, "ctx", &[B, C], &ctx_vals);
+    #[rustfmt::skip]
+    let sent: [u32; B * T] = [
+        2, 7, 3, EOS,
+        5, 5, 5, EOS,
+        7, 2, 6, EOS,
+    ];
+    let mut t = Tape::new();
+    let c = t.param(&p, ctx);
+    let rows = m.straight_through(&mut t, &p, c, &sent, T, &mut rng);
+    assert_eq!(t.shape(rows).dims(), &[T, B, V]);
+    let vals = t.value(rows).to_vec();
+    for s in 0..T {
+        for b in 0..B {
+            let row = &vals[(s * B + b) * V..(s * B + b + 1) * V];
+            for (j, &x) in row.iter().enumerate() {
+                let want = if j == sent[b * T + s] as usize {
+                    1.0
+                } else {
+                    0.0
+                };
+                assert!((x - want).abs() < 1e-6, "step {s} row {b}: {row:?}");
+            }
+        }
+    }
+    let w = randn(T * B * V, &mut rng);
+    let loss = weighted_sum(&mut t, rows, &w);
+    p.zero_grad();
+    t.backward(loss, &mut p);
+    assert!(p.grad(ctx).iter().any(|g| g.abs() > 1e-7));
+    assert!(p.grad(m.dec_tau.weight).iter().any(|g| g.abs() > 1e-7));
+
+    let logits = [0.3f32, -1e4, 1.2, -0.7, 2.0, -1e4];
+    let lse = {
+        let mx = 2.0f64;
+        mx + logits
+            .iter()
+            .map(|&x| (x as f64 - mx).exp())
+            .sum::<f64>()
+            .ln()
+    };
+    let mut g = [0.0f32; 6];
+    let mut mean_max = 0.0;
+    let n = 20_000;
+    for d in 0..n {
+        let k = [0, 2, 3, 4][d % 4];
+        posterior_gumbel(&logits, k, &mut rng, &mut g);
+        let x: Vec<f64> = logits
+            .iter()
+            .zip(&g)
+            .map(|(&a, &b)| a as f64 + b as f64)
+            .collect();
+        assert!(x.iter().all(|v| v.is_finite()));
+        let best = (0..6).max_by(|&a, &b| x[a].total_cmp(&x[b])).unwrap();
+        assert_eq!(best, k, "draw {d}: {x:?}");
+        mean_max += x[k] / n as f64;
+    }
+    let euler = 0.577_215_664_9;
+    assert!(
+        (mean_max - (lse + euler)).abs() < 0.02,
+        "{mean_max} vs {}",
+        lse + euler
+    );
 }

@@ -23,6 +23,7 @@ fn trainer_comm(
         language: LanguageConfig::default(),
         frames: 1_000_000,
         seed,
+        language_stop_after: 0,
     };
     let (env, preset) = (env.to_string(), preset.to_string());
     OnPolicyTrainer::new(
@@ -206,6 +207,7 @@ fn tiny(comm: Comm, lang: LanguageConfig) -> OnPolicyTrainer {
         language: lang,
         frames: 1000,
         seed: 9,
+        language_stop_after: 0,
     };
     let mut tr = OnPolicyTrainer::new(
         || {
@@ -445,6 +447,26 @@ fn referential_score(comm: Comm) -> (f64, f64) {
 }
 
 fn referential_score_n(comm: Comm, updates: usize) -> (f64, f64) {
+    let mut tr = referential_trainer(comm, updates, LanguageConfig::default(), 0);
+    let mut last = Vec::new();
+    for k in 0..updates {
+        let mut eps = Vec::new();
+        tr.train_rollout(&mut eps).unwrap();
+        if k + 5 >= updates {
+            last.extend(eps);
+        }
+    }
+    (mean_return(&last), tr.eps)
+}
+
+/// The referential game's trainer (120 updates × 64 one-step episodes in the tests);
+/// `lang` overrides the language table's dataset settings.
+fn referential_trainer(
+    comm: Comm,
+    updates: usize,
+    lang: LanguageConfig,
+    stop_after: u64,
+) -> OnPolicyTrainer {
     let cfg = MappoConfig {
         hidden: 16,
         n_envs: 64,
@@ -463,21 +485,13 @@ fn referential_score_n(comm: Comm, updates: usize) -> (f64, f64) {
             hidden: 16,
             lr: 0.01,
             batch_size: 128,
-            ..LanguageConfig::default()
+            ..lang
         },
         frames: updates as u64 * 64,
         seed: 1,
+        language_stop_after: stop_after,
     };
-    let mut tr = OnPolicyTrainer::new(|| Ok(Box::new(Referential::new())), &setup).unwrap();
-    let mut last = Vec::new();
-    for k in 0..updates {
-        let mut eps = Vec::new();
-        tr.train_rollout(&mut eps).unwrap();
-        if k + 5 >= updates {
-            last.extend(eps);
-        }
-    }
-    (mean_return(&last), tr.eps)
+    OnPolicyTrainer::new(|| Ok(Box::new(Referential::new())), &setup).unwrap()
 }
 
 /// The referential game is solved (≥ 0.9) by the Language agents (generated messages once ε
@@ -496,4 +510,92 @@ fn referential_game_needs_communication() {
     assert!(lang >= 0.9, "language {lang}");
     assert!(cont >= 0.9, "emergent-continuous {cont}");
     assert!(none <= 0.4, "no-comm {none}");
+}
+
+/// Frozen-K (thesis §5.5.2): once `language_stop_after` frames are done, ε is 0, the
+/// language learner's parameters no longer change (the agents' still do) and the message
+/// accuracy is still measured against the oracle; with a language dataset the language
+/// learner goes on training on stored examples while the dataset stops growing.
+#[test]
+fn frozen_k_stops_the_oracle_and_the_dataset_keeps_training() {
+    let lang = |dataset_size| LanguageConfig {
+        dataset_size,
+        dataset_per_rollout: 16,
+        ..LanguageConfig::default()
+    };
+    // 64 frames per rollout: the oracle stops after the 3rd
+    for dataset in [0usize, 200] {
+        let mut tr = referential_trainer(Comm::Language, 10, lang(dataset), 192);
+        let range = tr
+            .learner
+            .language
+            .as_ref()
+            .unwrap()
+            .param_range(&tr.learner.params);
+        let mut eps = Vec::new();
+        let mut sizes = Vec::new();
+        for _ in 0..3 {
+            tr.train_rollout(&mut eps).unwrap();
+            assert!(tr.eps > 0.0);
+            sizes.push(tr.learner.dataset.as_ref().map_or(0, |d| d.inserted()));
+        }
+        let before = tr.learner.params.data.clone();
+        for _ in 0..2 {
+            tr.train_rollout(&mut eps).unwrap();
+            assert_eq!(tr.eps, 0.0, "the oracle has stopped");
+        }
+        let after = &tr.learner.params.data;
+        let changed = |r: std::ops::Range<usize>| before[r.clone()] != after[r];
+        assert!(changed(0..range.start), "the agents keep learning");
+        let acc = tr.last_accuracy;
+        assert!(acc.token_accuracy() >= 0.0 && acc.exact_ratio().is_finite());
+        match tr.learner.dataset.as_ref() {
+            None => {
+                assert_eq!(dataset, 0);
+                assert!(!changed(range), "frozen language learner");
+            }
+            Some(d) => {
+                assert!(
+                    changed(range),
+                    "the dataset keeps training the language learner"
+                );
+                // 16 expected per rollout, none after the stop
+                assert_eq!(d.inserted(), *sizes.last().unwrap());
+                assert!((20..=80).contains(&d.inserted()), "{sizes:?}");
+                let st = tr.last_update.unwrap();
+                assert!(st.capt_loss > 0.0 && st.clip_loss > 0.0);
+            }
+        }
+    }
+}
+
+/// With a language dataset (and Frozen-K after half the run), the Language agents still
+/// solve the referential game on their own generated messages, and the captioning learned
+/// from the buffered examples keeps them exact: ≥ 0.9 of the generated messages equal the
+/// oracle's over the last rollouts, long after the oracle stopped.
+#[test]
+fn language_dataset_with_frozen_k_solves_the_referential_game() {
+    let lang = LanguageConfig {
+        dataset_size: 2000,
+        dataset_per_rollout: 32,
+        ..LanguageConfig::default()
+    };
+    let updates = 120;
+    let mut tr = referential_trainer(Comm::Language, updates, lang, 60 * 64);
+    let mut last = Vec::new();
+    let mut exact = Vec::new();
+    for k in 0..updates {
+        let mut eps = Vec::new();
+        tr.train_rollout(&mut eps).unwrap();
+        if k + 5 >= updates {
+            last.extend(eps);
+            exact.push(tr.last_accuracy.exact_ratio());
+        }
+    }
+    let ret = mean_return(&last);
+    let acc = exact.iter().sum::<f64>() / exact.len() as f64;
+    eprintln!("language + dataset + frozen-60: return {ret:.3}, exact match {acc:.3}");
+    assert_eq!(tr.eps, 0.0);
+    assert!(ret >= 0.9, "return {ret}");
+    assert!(acc >= 0.9, "exact match {acc}");
 }

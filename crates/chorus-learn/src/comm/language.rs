@@ -58,6 +58,14 @@ pub struct LanguageConfig {
     /// Weight of the CLIP loss without dynamic weighting (default 1.0; 0 leaves only the RL
     /// gradient on the language encoder, for wiring checks).
     pub clip_weight: f64,
+    /// Language examples (environment steps) kept across updates for the language losses
+    /// (thesis §5.6.2, its proposed improvement; default 0: off, the thesis' agents train them
+    /// on the latest rollout only). With a dataset the losses train on `batch_size` items of
+    /// it, and go on after `algo.language_stop_after`.
+    pub dataset_size: usize,
+    /// Examples added to the dataset per rollout, at random steps and environments (default
+    /// 256: with 4 agents, the 1024 items of one language batch).
+    pub dataset_per_rollout: usize,
 }
 
 impl Default for LanguageConfig {
@@ -70,6 +78,8 @@ impl Default for LanguageConfig {
             batch_size: 1024,
             capt_weight: 1.0,
             clip_weight: 1.0,
+            dataset_size: 0,
+            dataset_per_rollout: 256,
         }
     }
 }
@@ -82,6 +92,7 @@ impl LanguageConfig {
             ("embed_dim", self.embed_dim),
             ("hidden", self.hidden),
             ("batch_size", self.batch_size),
+            ("dataset_per_rollout", self.dataset_per_rollout),
         ] {
             if v == 0 {
                 return Err(format!("language.{name} = 0: must be at least 1"));
@@ -126,6 +137,8 @@ thread_local! {
     /// Reused staging buffer for id lists handed to [`Tape::ids`] (transposed tokens, gather
     /// indices), so that recording a batch allocates nothing once warm.
     static ID_SCRATCH: RefCell<Vec<u32>> = const { RefCell::new(Vec::new()) };
+    /// Reused staging buffer for constant float inputs (masks, one-hot rows).
+    static F32_SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
 /// Stores the ids `f(0), …, f(n − 1)` on the tape.
@@ -441,42 +454,119 @@ impl LanguageModel {
         t.set_frozen(false);
     }
 
+    /// The `[B, V]` additive logit mask of the emergent-discrete speakers: 0 on the words,
+    /// −10⁴ on `<SOS>` (= padding) and `<EOS>`. Their sentences are always `l − 1` words and
+    /// an EOS: a straight-through gradient linearises a token *substitution*, and for EOS or
+    /// padding that is not what choosing them does (one ends the sentence, the other is
+    /// dropped from the broadcast), so a speaker free to pick them drifts to empty messages.
+    fn word_mask(&self, t: &mut Tape, b: usize) -> Var {
+        let v = self.vocab;
+        F32_SCRATCH.with(|m| {
+            let mut m = m.borrow_mut();
+            m.clear();
+            m.resize(b * v, 0.0);
+            for r in 0..b {
+                m[r * v + SOS as usize] = -1e4;
+                m[r * v + EOS as usize] = -1e4;
+            }
+            t.input(&m, &[b, v])
+        })
+    }
+
+    /// `[B, V]` one-hot rows of `<EOS>`: the last token of every emergent-discrete sentence.
+    fn eos_rows(&self, t: &mut Tape, b: usize) -> Var {
+        let v = self.vocab;
+        F32_SCRATCH.with(|m| {
+            let mut m = m.borrow_mut();
+            m.clear();
+            m.resize(b * v, 0.0);
+            for r in 0..b {
+                m[r * v + EOS as usize] = 1.0;
+            }
+            t.input(&m, &[b, v])
+        })
+    }
+
+    /// Greedy decoding of the emergent-discrete speakers: like [`LanguageModel::generate`]
+    /// but over the words only, exactly `l − 1` of them, then EOS (see
+    /// [`LanguageModel::generate_gumbel_with`]). Writes `out: [B, l]` row-major.
+    pub fn generate_words(
+        &self,
+        p: &Params,
+        tape: &mut Tape,
+        context: &[f32],
+        l: usize,
+        out: &mut [u32],
+    ) {
+        let c = self.context_dim;
+        assert!(
+            context.len().is_multiple_of(c),
+            "generate_words: context must be [B, C]"
+        );
+        let b = context.len() / c;
+        assert_eq!(out.len(), b * l, "generate_words: out must be [B, l]");
+        out.fill(PAD);
+        if b == 0 || l == 0 {
+            return;
+        }
+        let t = tape;
+        t.reset();
+        t.set_frozen(true);
+        let d = self.decoder_leaves(t, p);
+        let mask = self.word_mask(t, b);
+        let mut h = t.input(context, &[b, c]);
+        let sos = push_ids(t, b, |_| SOS);
+        let mut x = t.embedding(d.emb, sos);
+        for s in 0..l - 1 {
+            h = t.gru_cell(x, h, d.w_ih, d.w_hh, d.b_ih, d.b_hh);
+            let logits = t.linear(h, d.out_w, d.out_b, Act::None);
+            let logits = t.add(logits, mask);
+            let ids = t.argmax(logits);
+            for (r, &id) in t.ids_slice(ids).iter().enumerate() {
+                out[r * l + s] = id;
+            }
+            x = t.embedding(d.emb, ids);
+        }
+        for r in 0..b {
+            out[r * l + l - 1] = EOS;
+        }
+        t.set_frozen(false);
+    }
+
     /// [`LanguageModel::generate_gumbel_with`] with hard (straight-through) samples, the
-    /// emergent-discrete decoder.
+    /// emergent-discrete speakers' rollout sampling.
     pub fn generate_gumbel(
         &self,
         t: &mut Tape,
         p: &Params,
         context: Var,
-        max_len: usize,
+        l: usize,
         rng: &mut Rng,
     ) -> (Var, Vec<u32>) {
-        self.generate_gumbel_with(t, p, context, max_len, true, rng)
+        self.generate_gumbel_with(t, p, context, l, true, rng)
     }
 
-    /// Differentiable decoding for the emergent-discrete agents: like
-    /// [`LanguageModel::generate`], but each step's token is a Gumbel-softmax sample of the
-    /// logits with the learned temperature `τ = 1/(softplus(Linear(h)) + 0.5)` (seed-code
-    /// §2.4), and the next *input* is that sample embedded by `onehot · table`.
+    /// Differentiable decoding for the emergent-discrete agents: from each context row of
+    /// `context: [B, C]` and `<SOS>`, `l − 1` words, each a Gumbel-softmax sample of the word
+    /// logits (`<SOS>`/`<EOS>` masked out, see [`LanguageModel::generate_words`]) with the
+    /// learned temperature `τ = 1/(softplus(Linear(h)) + 0.5)` (seed-code §2.4), the next
+    /// *input* being that sample embedded by `onehot · table`; then one constant EOS row.
     ///
-    /// Returns the tokens `[max_len, B, V]` (time-major, ready for
-    /// [`LanguageModel::encode_onehot`]; differentiable w.r.t. `context: [B, C]` and the
-    /// decoder) and their argmax ids `[B, max_len]` row-major, 0 after each EOS. With
-    /// `hard = true` the token rows are one-hot with the soft sample's gradient
-    /// (straight-through); `hard = false` returns the soft samples themselves (a smooth
-    /// relaxation, which is what a finite-difference check can verify). Rows after a
-    /// sentence's EOS hold whatever was sampled (all zeros once every sentence has ended and
-    /// decoding stopped): give [`LanguageModel::encode_onehot`] the lengths from
-    /// [`sentence_lengths`] so they are ignored.
+    /// Returns the tokens `[l, B, V]` (time-major, ready for
+    /// [`LanguageModel::encode_onehot`] with every length `l`; differentiable w.r.t. `context`
+    /// and the decoder) and their argmax ids `[B, l]` row-major, EOS last. With `hard = true`
+    /// the rows are one-hot with the soft sample's gradient (straight-through); `hard = false`
+    /// returns the soft samples themselves (a smooth relaxation, which a finite-difference
+    /// check can verify).
     ///
-    /// (In the authors' code the emitted tokens are numpy ids, so no gradient reaches the
-    /// speaker; this is the differentiable channel the thesis describes.)
+    /// (The authors' emergent-discrete agents emit free-length argmax ids and never train
+    /// them; this is the differentiable channel the thesis describes, at the fixed length.)
     pub fn generate_gumbel_with(
         &self,
         t: &mut Tape,
         p: &Params,
         context: Var,
-        max_len: usize,
+        l: usize,
         hard: bool,
         rng: &mut Rng,
     ) -> (Var, Vec<u32>) {
@@ -486,22 +576,20 @@ impl LanguageModel {
             c, self.context_dim,
             "generate_gumbel: context must be [B, C]"
         );
-        assert!(
-            b > 0 && max_len > 0,
-            "generate_gumbel: empty batch or length"
-        );
+        assert!(b > 0 && l > 0, "generate_gumbel: empty batch or length");
         let d = self.decoder_leaves(t, p);
         let tau_w = t.param(p, self.dec_tau.weight);
         let tau_b = self.dec_tau.bias.map(|b| t.param(p, b));
-        let mut ids = vec![PAD; b * max_len];
-        let mut done = vec![false; b];
-        let mut steps = Vec::with_capacity(max_len + 1);
+        let mask = self.word_mask(t, b);
+        let mut ids = vec![PAD; b * l];
+        let mut steps = Vec::with_capacity(l);
         let sos = push_ids(t, b, |_| SOS);
         let mut x = t.embedding(d.emb, sos);
         let mut h = context;
-        for s in 0..max_len {
+        for s in 0..l - 1 {
             h = t.gru_cell(x, h, d.w_ih, d.w_hh, d.b_ih, d.b_hh);
             let logits = t.linear(h, d.out_w, d.out_b, Act::None);
+            let logits = t.add(logits, mask);
             // τ = 1/(softplus(Linear(h)) + 0.5) = exp(−ln(softplus(·) + 0.5)), per row
             let tl = t.linear(h, tau_w, tau_b, Act::None);
             let sp = t.softplus(tl);
@@ -512,33 +600,33 @@ impl LanguageModel {
             let tok = t.gumbel_softmax(logits, Some(tau), 0.0, hard, rng);
             let am = t.argmax(tok);
             for (r, &id) in t.ids_slice(am).iter().enumerate() {
-                if !done[r] {
-                    ids[r * max_len + s] = id;
-                    done[r] = id == EOS;
-                }
+                ids[r * l + s] = id;
             }
             steps.push(t.reshape(tok, &[1, b * v]));
-            if done.iter().all(|&d| d) {
-                break;
-            }
             x = t.matmul(tok, d.emb, false, false);
         }
-        if steps.len() < max_len {
-            steps.push(t.full(&[1, (max_len - steps.len()) * b * v], 0.0));
+        for r in 0..b {
+            ids[r * l + l - 1] = EOS;
         }
-        // [1, T·B·V] pieces concatenated along the last dim are the time-major [T, B, V]
+        let eos = self.eos_rows(t, b);
+        steps.push(t.reshape(eos, &[1, b * v]));
+        // [1, B·V] pieces concatenated along the last dim are the time-major [l, B, V]
         let all = t.concat(&steps);
-        (t.reshape(all, &[max_len, b, v]), ids)
+        (t.reshape(all, &[l, b, v]), ids)
     }
 
-    /// The emergent-discrete speaker in an update: teacher-forced on the tokens it sent in the
-    /// rollout (`sent: [B, l]` ids), with straight-through rows: each row's value is the
-    /// one-hot of the sent token, its gradient that of `softmax(logits)` under the current
-    /// parameters (the straight-through softmax estimator: it raises the probability of the
-    /// token that was sent when the listeners' loss favours it; a fresh Gumbel sample here
-    /// would not be the one the rollout drew). The next input is that row embedded by
-    /// `onehot · table`. Returns `[l, B, V]` time-major rows, differentiable w.r.t. `context:
-    /// [B, C]` and the decoder. The learned temperature shapes only the rollout's sampling.
+    /// The emergent-discrete speaker in an update: teacher-forced on the words it sent in the
+    /// rollout (`sent: [B, l]` ids, `l − 1` words then EOS, as
+    /// [`LanguageModel::generate_gumbel_with`] makes them), each word row a straight-through
+    /// Gumbel-softmax sample (Jang et al., 2017) whose value is the one-hot of the sent word and
+    /// whose gradient is that of the soft sample `softmax((logits + g)/τ)` under the current
+    /// parameters and learned temperature. The noise `g` is drawn from its distribution
+    /// *given* that the sent word is the sample's argmax (the max is `Gumbel(logsumexp)`, the
+    /// others truncated Gumbels below it), so the gradient is that of a draw that chose the
+    /// word the listeners heard, which is all the rollout's own draw was known to satisfy.
+    /// The next input is the row embedded by `onehot · table`. Returns `[l, B, V]` time-major
+    /// rows, the last a constant EOS, differentiable w.r.t. `context: [B, C]`, the decoder and
+    /// its temperature head.
     pub fn straight_through(
         &self,
         t: &mut Tape,
@@ -550,22 +638,41 @@ impl LanguageModel {
     ) -> Var {
         let b = t.shape(context).rows();
         let v = self.vocab;
+        assert!(l > 0, "straight_through: empty sentences");
         assert_eq!(sent.len(), b * l, "straight_through: sent must be [B, l]");
-        let _ = rng;
         let d = self.decoder_leaves(t, p);
+        let tau_w = t.param(p, self.dec_tau.weight);
+        let tau_b = self.dec_tau.bias.map(|b| t.param(p, b));
+        let mask = self.word_mask(t, b);
         let sos = push_ids(t, b, |_| SOS);
         let mut x = t.embedding(d.emb, sos);
         let mut h = context;
         let mut steps = Vec::with_capacity(l);
         let mut hard = vec![0.0f32; b * v];
-        for s in 0..l {
+        let mut noise = vec![0.0f32; b * v];
+        for s in 0..l - 1 {
             h = t.gru_cell(x, h, d.w_ih, d.w_hh, d.b_ih, d.b_hh);
             let logits = t.linear(h, d.out_w, d.out_b, Act::None);
-            let soft = t.softmax(logits);
+            let logits = t.add(logits, mask);
+            let tl = t.linear(h, tau_w, tau_b, Act::None);
+            let sp = t.softplus(tl);
+            let den = t.affine(sp, 1.0, 0.5);
+            let lden = t.log(den);
+            let nl = t.scale(lden, -1.0);
+            let tau = t.exp(nl);
             hard.fill(0.0);
+            let lv = t.value(logits);
             for r in 0..b {
-                hard[r * v + sent[r * l + s] as usize] = 1.0;
+                let k = sent[r * l + s] as usize;
+                hard[r * v + k] = 1.0;
+                posterior_gumbel(
+                    &lv[r * v..(r + 1) * v],
+                    k,
+                    rng,
+                    &mut noise[r * v..(r + 1) * v],
+                );
             }
+            let soft = t.gumbel_softmax_with_noise(logits, Some(tau), 0.0, false, &noise);
             let hv = t.input(&hard, &[b, v]);
             let ds = t.detach(soft);
             let diff = t.sub(soft, ds);
@@ -573,6 +680,8 @@ impl LanguageModel {
             steps.push(t.reshape(tok, &[1, b * v]));
             x = t.matmul(tok, d.emb, false, false);
         }
+        let eos = self.eos_rows(t, b);
+        steps.push(t.reshape(eos, &[1, b * v]));
         let all = t.concat(&steps);
         t.reshape(all, &[l, b, v])
     }
@@ -642,6 +751,37 @@ impl LanguageModel {
     pub fn clip_loss(&self, t: &mut Tape, p: &Params, joint_enc: Var, broadcast_enc: Var) -> Var {
         let v = self.clip_obs.forward(t, p, joint_enc);
         t.clip_loss(v, broadcast_enc, self.cfg.temperature)
+    }
+}
+
+/// Gumbel noise `g` for one row of `logits` conditioned on `argmax(logits + g) = k`: the
+/// maximum `logits[k] + g[k]` is `Gumbel(logsumexp(logits))`, every other perturbed logit a
+/// `Gumbel(logits[i])` truncated below it, `−ln(e^{−M} + E·e^{−logits[i]})` with `E ~ Exp(1)`
+/// (computed in log space, so masked logits of −10⁴ stay finite).
+pub fn posterior_gumbel(logits: &[f32], k: usize, rng: &mut Rng, g: &mut [f32]) {
+    let gumbel = |rng: &mut Rng| -(-(rng.f64().max(1e-300).ln())).ln();
+    let mx = logits
+        .iter()
+        .fold(f64::NEG_INFINITY, |a, &x| a.max(x as f64));
+    let lse = mx
+        + logits
+            .iter()
+            .map(|&x| (x as f64 - mx).exp())
+            .sum::<f64>()
+            .ln();
+    let top = lse + gumbel(rng);
+    for (i, (&th, gi)) in logits.iter().zip(g.iter_mut()).enumerate() {
+        let th = th as f64;
+        let x = if i == k {
+            top
+        } else {
+            // −ln(e^{−top} + e^{ln E − θ})
+            let e = -(rng.f64().max(1e-300).ln());
+            let (a, b) = (-top, e.ln() - th);
+            let m = a.max(b);
+            -(m + ((a - m).exp() + (b - m).exp()).ln())
+        };
+        *gi = (x - th) as f32;
     }
 }
 

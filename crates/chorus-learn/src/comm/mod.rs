@@ -1,5 +1,7 @@
 //! Communication of the language-augmented agents (thesis Chapter 5): the shared language
-//! learner and the ε-oracle schedule.
+//! learner, the ε-oracle schedule and the
+//! language dataset.
 
+pub mod dataset;
 pub mod eps;
 pub mod language;

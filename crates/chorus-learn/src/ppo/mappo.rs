@@ -27,6 +27,7 @@ use serde::{Deserialize, Serialize};
 
 use super::gae::{gae, GaeInput};
 use super::value_norm::ValueNorm;
+use crate::comm::dataset::LanguageDataset;
 use crate::comm::language::{broadcast_batch, LanguageConfig, LanguageModel, MessageAccuracy};
 use crate::error::{invalid, LearnError};
 
@@ -556,6 +557,8 @@ pub struct MappoState {
     pub prev_losses: [f64; 4],
     /// Updates done.
     pub updates: u64,
+    /// The language dataset, when there is one.
+    pub dataset: Option<LanguageDataset>,
 }
 
 /// The MAPPO learner: networks, optimisers, value normalisers and the tape they run on.
@@ -582,6 +585,15 @@ pub struct Mappo {
     accuracy: MessageAccuracy,
     /// `[E, N, msg_len]` messages generated at the latest acting step (language).
     pub generated: Vec<u32>,
+    /// The language dataset (thesis §5.6.2), when `language.dataset_size > 0`: the language
+    /// losses train on it instead of the latest rollout.
+    pub dataset: Option<LanguageDataset>,
+    /// Set once the oracle has stopped (`algo.language_stop_after`, Frozen-K): without a
+    /// dataset the language losses stop and the language learner is no longer stepped.
+    pub language_frozen: bool,
+    ds_obs: Vec<f32>,
+    ds_h: Vec<f32>,
+    ds_hc: Vec<f32>,
     // scratch, reused across calls
     x_obs: Vec<f32>,
     x_joint: Vec<f32>,
@@ -752,6 +764,11 @@ impl Mappo {
             updates: 0,
             accuracy: MessageAccuracy::default(),
             generated: Vec::new(),
+            dataset: None,
+            language_frozen: false,
+            ds_obs: Vec::new(),
+            ds_h: Vec::new(),
+            ds_hc: Vec::new(),
             x_obs: Vec::new(),
             x_joint: Vec::new(),
             mb_obs: Vec::new(),
@@ -980,7 +997,7 @@ impl Mappo {
                         if greedy {
                             self.ctx.clear();
                             self.ctx.extend_from_slice(t.value(cv));
-                            lm.generate(p, &mut self.gen_tape, &self.ctx, l, &mut gen);
+                            lm.generate_words(p, &mut self.gen_tape, &self.ctx, l, &mut gen);
                         } else {
                             gen = lm.generate_gumbel(t, p, cv, l, rng).1;
                         }
@@ -1387,7 +1404,82 @@ impl Mappo {
         let l_value = mean_of(tp, &value_terms);
         // language losses on a sample of (step, env, agent) items (seed-code §2.4)
         let mut lang_terms: Option<(Var, Var)> = None;
-        if comm.language_losses() {
+        let from_dataset = self.dataset.as_ref().is_some_and(|d| !d.is_empty());
+        if comm.language_losses() && from_dataset {
+            let lm = self.language.as_ref().expect("language variants have one");
+            let ds = self.dataset.as_ref().expect("checked above");
+            // whole examples, every agent of each: the items of eq. 5.1–5.5
+            let m = lm.cfg.batch_size.div_ceil(n).min(ds.len());
+            self.items.clear();
+            self.items.extend(0..ds.len() as u32);
+            partial_shuffle(&mut self.items, m, rng);
+            self.items.truncate(m);
+            self.ds_obs.clear();
+            self.ds_h.clear();
+            self.ds_hc.clear();
+            self.msgs.clear();
+            for &k in &self.items {
+                let ex = ds.get(k as usize);
+                self.ds_obs.extend_from_slice(ex.obs);
+                self.ds_h.extend_from_slice(ex.actor);
+                self.ds_hc.extend_from_slice(ex.critic);
+                self.msgs.extend_from_slice(ex.messages);
+            }
+            let mut joint = Vec::with_capacity(n);
+            let mut ctxs = Vec::with_capacity(n);
+            for i in 0..n {
+                let nt = if share { &self.nets[0] } else { &self.nets[i] };
+                let state = |src: &[f32], out: &mut Vec<f32>| {
+                    out.clear();
+                    for r in 0..m {
+                        let o = (r * n + i) * h;
+                        out.extend_from_slice(&src[o..o + h]);
+                    }
+                };
+                Self::actor_input(&self.layout, share, &self.ds_obs, m, i, &mut self.x_obs);
+                let x = tp.input(&self.x_obs, &[m, self.x_obs.len() / m]);
+                let x = nt.obs_in.forward(tp, p, x);
+                state(&self.ds_h, &mut self.mb_h);
+                let hv = tp.input(&self.mb_h, &[m, h]);
+                let hn = nt.obs_rnn.gru.cell(tp, p, x, hv);
+                let eo = nt.obs_rnn.norm.forward(tp, p, hn);
+                if let Some(ci) = self.comm_nets.get(i).and_then(|c| c.comm_in.as_ref()) {
+                    ctxs.push(ci.forward(tp, p, eo));
+                }
+                let sid = share.then_some(i);
+                Self::critic_input(&self.layout, sid, &self.ds_obs, m, &mut self.mb_joint);
+                let xj = tp.input(&self.mb_joint, &[m, self.mb_joint.len() / m]);
+                let xj = nt.joint_in.forward(tp, p, xj);
+                state(&self.ds_hc, &mut self.mb_hc);
+                let hcv = tp.input(&self.mb_hc, &[m, h]);
+                let hcn = nt.joint_rnn.gru.cell(tp, p, xj, hcv);
+                joint.push(nt.joint_rnn.norm.forward(tp, p, hcn));
+            }
+            // item (r, i) at row r·N + i, as on the rollout
+            let je = tp.concat(&joint);
+            let je = tp.reshape(je, &[m * n, h]);
+            let mut item_msgs = Vec::with_capacity(m * n * n * ml);
+            let mut targets = Vec::with_capacity(m * n * ml);
+            for r in 0..m {
+                for i in 0..n {
+                    item_msgs.extend_from_slice(&self.msgs[r * n * ml..(r + 1) * n * ml]);
+                    targets.extend_from_slice(&self.msgs[(r * n + i) * ml..(r * n + i + 1) * ml]);
+                }
+            }
+            let width = broadcast_batch(&item_msgs, n, ml, &mut self.tokens, &mut self.lengths);
+            let be = lm.encode_ids(tp, p, &self.tokens, &self.lengths, width);
+            let l_clip = lm.clip_loss(tp, p, je, be);
+            let l_capt = if ctxs.is_empty() {
+                tp.full(&[1], 0.0)
+            } else {
+                let c = tp.concat(&ctxs);
+                let c = tp.reshape(c, &[m * n, self.cfg.context_dim]);
+                lm.caption_loss(tp, p, c, &targets, ml)
+            };
+            st.clip_loss = tp.value(l_clip)[0] as f64;
+            st.capt_loss = tp.value(l_capt)[0] as f64;
+            lang_terms = Some((l_clip, l_capt));
+        } else if comm.language_losses() && !self.language_frozen {
             let lm = self.language.as_ref().expect("language variants have one");
             let total = rows * n;
             let k = lm.cfg.batch_size.min(total);
@@ -1528,7 +1620,12 @@ impl Mappo {
         // the language learner: its own Adam, no clipping; never stepped without language
         // losses (Oracle+No-Language) — its gradient is zero there anyway
         if let (Some(lm), Some(opt)) = (&self.language, &mut self.lang_adam) {
-            if comm.language_losses() || comm == Comm::EmergentDiscrete {
+            let trains = if comm.language_losses() {
+                !self.language_frozen || from_dataset
+            } else {
+                comm == Comm::EmergentDiscrete
+            };
+            if trains {
                 let r = lm.param_range(&self.params);
                 opt.step(&mut self.params.data[r.clone()], &self.params.grad[r]);
             }
@@ -1550,6 +1647,7 @@ impl Mappo {
             value_norm: self.value_norm.clone(),
             prev_losses: self.prev_losses,
             updates: self.updates,
+            dataset: self.dataset.clone(),
         }
     }
 
@@ -1579,6 +1677,12 @@ impl Mappo {
         self.value_norm = s.value_norm;
         self.prev_losses = s.prev_losses;
         self.updates = s.updates;
+        if self.dataset.is_some() != s.dataset.is_some() {
+            return Err(LearnError::Checkpoint(
+                "the checkpoint and the config disagree on language.dataset_size".into(),
+            ));
+        }
+        self.dataset = s.dataset;
         Ok(())
     }
 

@@ -19,6 +19,39 @@ impl Tape {
         hard: bool,
         rng: &mut Rng,
     ) -> Var {
+        self.gumbel_softmax_from(logits, tau, tau_c, hard, |_| {
+            let u = rng.f64().max(1e-300);
+            -(-(u.ln())).ln()
+        })
+    }
+
+    /// [`Tape::gumbel_softmax`] with the caller's noise `noise[k]` for entry `k` of `logits`
+    /// instead of fresh draws: e.g. noise sampled conditionally on a token already chosen, so
+    /// that the soft sample's gradient is that of the draw which chose it.
+    pub fn gumbel_softmax_with_noise(
+        &mut self,
+        logits: Var,
+        tau: Option<Var>,
+        tau_c: f32,
+        hard: bool,
+        noise: &[f32],
+    ) -> Var {
+        assert_eq!(
+            noise.len(),
+            self.node(logits).len,
+            "gumbel_softmax_with_noise: one noise value per logit"
+        );
+        self.gumbel_softmax_from(logits, tau, tau_c, hard, |k| noise[k] as f64)
+    }
+
+    fn gumbel_softmax_from(
+        &mut self,
+        logits: Var,
+        tau: Option<Var>,
+        tau_c: f32,
+        hard: bool,
+        mut noise: impl FnMut(usize) -> f64,
+    ) -> Var {
         let n = self.node(logits);
         let (rows, c) = (n.shape.rows(), n.shape.last());
         if let Some(t) = tau {
@@ -32,9 +65,7 @@ impl Tape {
         // soft: [u = (logits+g)/τ | y_soft], 2·N·C floats
         let soft = self.raw(2 * n.len);
         for k in 0..n.len {
-            let u = rng.f64().max(1e-300);
-            let g = -(-(u.ln())).ln();
-            self.vals[soft + k] = g as f32;
+            self.vals[soft + k] = noise(k) as f32;
         }
         for r in 0..rows {
             let t = match tau {
