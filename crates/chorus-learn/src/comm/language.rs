@@ -415,31 +415,52 @@ impl LanguageModel {
         max_len: usize,
         out: &mut [u32],
     ) {
+        self.greedy(p, tape, context, max_len, false, out);
+    }
+
+    /// The greedy decoder of [`LanguageModel::generate`] (`words = false`) and
+    /// [`LanguageModel::generate_words`] (`words = true`: `<SOS>`/`<EOS>` masked, `l − 1`
+    /// words, then EOS).
+    fn greedy(
+        &self,
+        p: &Params,
+        tape: &mut Tape,
+        context: &[f32],
+        l: usize,
+        words: bool,
+        out: &mut [u32],
+    ) {
         let c = self.context_dim;
         assert!(
             context.len().is_multiple_of(c),
             "generate: context must be [B, C]"
         );
         let b = context.len() / c;
-        assert_eq!(out.len(), b * max_len, "generate: out must be [B, max_len]");
+        assert_eq!(out.len(), b * l, "generate: out must be [B, max_len]");
         out.fill(PAD);
-        if b == 0 || max_len == 0 {
+        if b == 0 || l == 0 {
             return;
         }
         let t = tape;
         t.reset();
         t.set_frozen(true);
         let d = self.decoder_leaves(t, p);
+        let mask = words.then(|| self.word_mask(t, b));
         let mut h = t.input(context, &[b, c]);
         let sos = push_ids(t, b, |_| SOS);
         let mut x = t.embedding(d.emb, sos);
-        for s in 0..max_len {
+        // with words only, no sentence ends early (EOS cannot be chosen)
+        let steps = if words { l - 1 } else { l };
+        for s in 0..steps {
             h = t.gru_cell(x, h, d.w_ih, d.w_hh, d.b_ih, d.b_hh);
-            let logits = t.linear(h, d.out_w, d.out_b, Act::None);
+            let mut logits = t.linear(h, d.out_w, d.out_b, Act::None);
+            if let Some(m) = mask {
+                logits = t.add(logits, m);
+            }
             let ids = t.argmax(logits);
             let mut all_done = true;
             for (r, &id) in t.ids_slice(ids).iter().enumerate() {
-                let row = &mut out[r * max_len..(r + 1) * max_len];
+                let row = &mut out[r * l..(r + 1) * l];
                 if row[..s].contains(&EOS) {
                     continue;
                 }
@@ -451,6 +472,11 @@ impl LanguageModel {
             }
             x = t.embedding(d.emb, ids);
         }
+        if words {
+            for r in 0..b {
+                out[r * l + l - 1] = EOS;
+            }
+        }
         t.set_frozen(false);
     }
 
@@ -460,29 +486,25 @@ impl LanguageModel {
     /// padding that is not what choosing them does (one ends the sentence, the other is
     /// dropped from the broadcast), so a speaker free to pick them drifts to empty messages.
     fn word_mask(&self, t: &mut Tape, b: usize) -> Var {
-        let v = self.vocab;
-        F32_SCRATCH.with(|m| {
-            let mut m = m.borrow_mut();
-            m.clear();
-            m.resize(b * v, 0.0);
-            for r in 0..b {
-                m[r * v + SOS as usize] = -1e4;
-                m[r * v + EOS as usize] = -1e4;
-            }
-            t.input(&m, &[b, v])
+        self.constant_rows(t, b, |row| {
+            row[SOS as usize] = -1e4;
+            row[EOS as usize] = -1e4;
         })
     }
 
     /// `[B, V]` one-hot rows of `<EOS>`: the last token of every emergent-discrete sentence.
     fn eos_rows(&self, t: &mut Tape, b: usize) -> Var {
+        self.constant_rows(t, b, |row| row[EOS as usize] = 1.0)
+    }
+
+    /// A constant `[B, V]` input, each row zeros then `set`, staged without allocating.
+    fn constant_rows(&self, t: &mut Tape, b: usize, set: impl Fn(&mut [f32])) -> Var {
         let v = self.vocab;
         F32_SCRATCH.with(|m| {
             let mut m = m.borrow_mut();
             m.clear();
             m.resize(b * v, 0.0);
-            for r in 0..b {
-                m[r * v + EOS as usize] = 1.0;
-            }
+            m.chunks_mut(v).for_each(&set);
             t.input(&m, &[b, v])
         })
     }
@@ -498,39 +520,7 @@ impl LanguageModel {
         l: usize,
         out: &mut [u32],
     ) {
-        let c = self.context_dim;
-        assert!(
-            context.len().is_multiple_of(c),
-            "generate_words: context must be [B, C]"
-        );
-        let b = context.len() / c;
-        assert_eq!(out.len(), b * l, "generate_words: out must be [B, l]");
-        out.fill(PAD);
-        if b == 0 || l == 0 {
-            return;
-        }
-        let t = tape;
-        t.reset();
-        t.set_frozen(true);
-        let d = self.decoder_leaves(t, p);
-        let mask = self.word_mask(t, b);
-        let mut h = t.input(context, &[b, c]);
-        let sos = push_ids(t, b, |_| SOS);
-        let mut x = t.embedding(d.emb, sos);
-        for s in 0..l - 1 {
-            h = t.gru_cell(x, h, d.w_ih, d.w_hh, d.b_ih, d.b_hh);
-            let logits = t.linear(h, d.out_w, d.out_b, Act::None);
-            let logits = t.add(logits, mask);
-            let ids = t.argmax(logits);
-            for (r, &id) in t.ids_slice(ids).iter().enumerate() {
-                out[r * l + s] = id;
-            }
-            x = t.embedding(d.emb, ids);
-        }
-        for r in 0..b {
-            out[r * l + l - 1] = EOS;
-        }
-        t.set_frozen(false);
+        self.greedy(p, tape, context, l, true, out);
     }
 
     /// [`LanguageModel::generate_gumbel_with`] with hard (straight-through) samples, the
@@ -590,13 +580,7 @@ impl LanguageModel {
             h = t.gru_cell(x, h, d.w_ih, d.w_hh, d.b_ih, d.b_hh);
             let logits = t.linear(h, d.out_w, d.out_b, Act::None);
             let logits = t.add(logits, mask);
-            // τ = 1/(softplus(Linear(h)) + 0.5) = exp(−ln(softplus(·) + 0.5)), per row
-            let tl = t.linear(h, tau_w, tau_b, Act::None);
-            let sp = t.softplus(tl);
-            let den = t.affine(sp, 1.0, 0.5);
-            let lden = t.log(den);
-            let nl = t.scale(lden, -1.0);
-            let tau = t.exp(nl);
+            let tau = temperature(t, tau_w, tau_b, h);
             let tok = t.gumbel_softmax(logits, Some(tau), 0.0, hard, rng);
             let am = t.argmax(tok);
             for (r, &id) in t.ids_slice(am).iter().enumerate() {
@@ -654,12 +638,7 @@ impl LanguageModel {
             h = t.gru_cell(x, h, d.w_ih, d.w_hh, d.b_ih, d.b_hh);
             let logits = t.linear(h, d.out_w, d.out_b, Act::None);
             let logits = t.add(logits, mask);
-            let tl = t.linear(h, tau_w, tau_b, Act::None);
-            let sp = t.softplus(tl);
-            let den = t.affine(sp, 1.0, 0.5);
-            let lden = t.log(den);
-            let nl = t.scale(lden, -1.0);
-            let tau = t.exp(nl);
+            let tau = temperature(t, tau_w, tau_b, h);
             hard.fill(0.0);
             let lv = t.value(logits);
             for r in 0..b {
@@ -752,6 +731,17 @@ impl LanguageModel {
         let v = self.clip_obs.forward(t, p, joint_enc);
         t.clip_loss(v, broadcast_enc, self.cfg.temperature)
     }
+}
+
+/// The learned Gumbel temperature of each row of the decoder state `h` (seed-code §2.4):
+/// `τ = 1/(softplus(Linear(h)) + 0.5)`, computed as `exp(−ln(softplus(·) + 0.5))`.
+fn temperature(t: &mut Tape, w: Var, b: Option<Var>, h: Var) -> Var {
+    let tl = t.linear(h, w, b, Act::None);
+    let sp = t.softplus(tl);
+    let den = t.affine(sp, 1.0, 0.5);
+    let lden = t.log(den);
+    let nl = t.scale(lden, -1.0);
+    t.exp(nl)
 }
 
 /// Gumbel noise `g` for one row of `logits` conditioned on `argmax(logits + g) = k`: the

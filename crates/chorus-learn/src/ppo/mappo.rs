@@ -591,10 +591,8 @@ pub struct Mappo {
     /// Set once the oracle has stopped (`algo.language_stop_after`, Frozen-K): without a
     /// dataset the language losses stop and the language learner is no longer stepped.
     pub language_frozen: bool,
-    ds_obs: Vec<f32>,
-    ds_h: Vec<f32>,
-    ds_hc: Vec<f32>,
     // scratch, reused across calls
+    ds_obs: Vec<f32>,
     x_obs: Vec<f32>,
     x_joint: Vec<f32>,
     mb_obs: Vec<f32>,
@@ -614,6 +612,39 @@ pub struct Mappo {
     denorm_final: Vec<f32>,
     probs: Vec<f64>,
     items: Vec<u32>,
+}
+
+/// The language losses of one minibatch on `items` (`r·N + i`: agent `i` at environment step
+/// `r` of `msgs: [R, N, ml]`, the oracle's messages): CLIP (eq. 5.1–5.4) between each item's
+/// joint-observation encoding (`enc.0`, one row per item) and the encoded oracle broadcast of
+/// its step, and captioning (eq. 5.5) of each item's own oracle message from its context
+/// `c_comm` (`enc.1`, one row per item; 0 when the variant has none). `scratch` holds the
+/// padded broadcasts.
+fn language_losses(
+    lm: &LanguageModel,
+    tp: &mut Tape,
+    p: &Params,
+    enc: (Var, Option<Var>),
+    batch: (&[u32], &[u32], usize, usize),
+    scratch: (&mut Vec<u32>, &mut Vec<usize>),
+) -> (Var, Var) {
+    let (msgs, items, n, ml) = batch;
+    let (tokens, lengths) = scratch;
+    let mut item_msgs = Vec::with_capacity(items.len() * n * ml);
+    let mut targets = Vec::with_capacity(items.len() * ml);
+    for &it in items {
+        let (r, i) = (it as usize / n, it as usize % n);
+        item_msgs.extend_from_slice(&msgs[r * n * ml..(r + 1) * n * ml]);
+        targets.extend_from_slice(&msgs[(r * n + i) * ml..(r * n + i + 1) * ml]);
+    }
+    let width = broadcast_batch(&item_msgs, n, ml, tokens, lengths);
+    let be = lm.encode_ids(tp, p, tokens, lengths, width);
+    let l_clip = lm.clip_loss(tp, p, enc.0, be);
+    let l_capt = match enc.1 {
+        Some(cx) => lm.caption_loss(tp, p, cx, &targets, ml),
+        None => tp.full(&[1], 0.0),
+    };
+    (l_clip, l_capt)
 }
 
 fn adam_for(n: usize, lr: f64, eps: f64) -> Result<Adam, LearnError> {
@@ -767,8 +798,6 @@ impl Mappo {
             dataset: None,
             language_frozen: false,
             ds_obs: Vec::new(),
-            ds_h: Vec::new(),
-            ds_hc: Vec::new(),
             x_obs: Vec::new(),
             x_joint: Vec::new(),
             mb_obs: Vec::new(),
@@ -1415,31 +1444,29 @@ impl Mappo {
             partial_shuffle(&mut self.items, m, rng);
             self.items.truncate(m);
             self.ds_obs.clear();
-            self.ds_h.clear();
-            self.ds_hc.clear();
             self.msgs.clear();
             for &k in &self.items {
                 let ex = ds.get(k as usize);
                 self.ds_obs.extend_from_slice(ex.obs);
-                self.ds_h.extend_from_slice(ex.actor);
-                self.ds_hc.extend_from_slice(ex.critic);
                 self.msgs.extend_from_slice(ex.messages);
             }
             let mut joint = Vec::with_capacity(n);
             let mut ctxs = Vec::with_capacity(n);
             for i in 0..n {
                 let nt = if share { &self.nets[0] } else { &self.nets[i] };
-                let state = |src: &[f32], out: &mut Vec<f32>| {
+                // agent i's stored recurrent states, one row per example
+                let states = |critic: bool, out: &mut Vec<f32>| {
                     out.clear();
-                    for r in 0..m {
-                        let o = (r * n + i) * h;
-                        out.extend_from_slice(&src[o..o + h]);
+                    for &k in &self.items {
+                        let ex = ds.get(k as usize);
+                        let src = if critic { ex.critic } else { ex.actor };
+                        out.extend_from_slice(&src[i * h..(i + 1) * h]);
                     }
                 };
                 Self::actor_input(&self.layout, share, &self.ds_obs, m, i, &mut self.x_obs);
                 let x = tp.input(&self.x_obs, &[m, self.x_obs.len() / m]);
                 let x = nt.obs_in.forward(tp, p, x);
-                state(&self.ds_h, &mut self.mb_h);
+                states(false, &mut self.mb_h);
                 let hv = tp.input(&self.mb_h, &[m, h]);
                 let hn = nt.obs_rnn.gru.cell(tp, p, x, hv);
                 let eo = nt.obs_rnn.norm.forward(tp, p, hn);
@@ -1450,35 +1477,31 @@ impl Mappo {
                 Self::critic_input(&self.layout, sid, &self.ds_obs, m, &mut self.mb_joint);
                 let xj = tp.input(&self.mb_joint, &[m, self.mb_joint.len() / m]);
                 let xj = nt.joint_in.forward(tp, p, xj);
-                state(&self.ds_hc, &mut self.mb_hc);
+                states(true, &mut self.mb_hc);
                 let hcv = tp.input(&self.mb_hc, &[m, h]);
                 let hcn = nt.joint_rnn.gru.cell(tp, p, xj, hcv);
                 joint.push(nt.joint_rnn.norm.forward(tp, p, hcn));
             }
-            // item (r, i) at row r·N + i, as on the rollout
+            // item (r, i) at row r·N + i, as on the rollout: every item of the m examples
             let je = tp.concat(&joint);
             let je = tp.reshape(je, &[m * n, h]);
-            let mut item_msgs = Vec::with_capacity(m * n * n * ml);
-            let mut targets = Vec::with_capacity(m * n * ml);
-            for r in 0..m {
-                for i in 0..n {
-                    item_msgs.extend_from_slice(&self.msgs[r * n * ml..(r + 1) * n * ml]);
-                    targets.extend_from_slice(&self.msgs[(r * n + i) * ml..(r * n + i + 1) * ml]);
-                }
-            }
-            let width = broadcast_batch(&item_msgs, n, ml, &mut self.tokens, &mut self.lengths);
-            let be = lm.encode_ids(tp, p, &self.tokens, &self.lengths, width);
-            let l_clip = lm.clip_loss(tp, p, je, be);
-            let l_capt = if ctxs.is_empty() {
-                tp.full(&[1], 0.0)
-            } else {
+            let cx = (!ctxs.is_empty()).then(|| {
                 let c = tp.concat(&ctxs);
-                let c = tp.reshape(c, &[m * n, self.cfg.context_dim]);
-                lm.caption_loss(tp, p, c, &targets, ml)
-            };
-            st.clip_loss = tp.value(l_clip)[0] as f64;
-            st.capt_loss = tp.value(l_capt)[0] as f64;
-            lang_terms = Some((l_clip, l_capt));
+                tp.reshape(c, &[m * n, self.cfg.context_dim])
+            });
+            self.items.clear();
+            self.items.extend(0..(m * n) as u32);
+            let losses = language_losses(
+                lm,
+                tp,
+                p,
+                (je, cx),
+                (&self.msgs, &self.items, n, ml),
+                (&mut self.tokens, &mut self.lengths),
+            );
+            (st.clip_loss, st.capt_loss) =
+                (tp.value(losses.0)[0] as f64, tp.value(losses.1)[0] as f64);
+            lang_terms = Some(losses);
         } else if comm.language_losses() && !self.language_frozen {
             let lm = self.language.as_ref().expect("language variants have one");
             let total = rows * n;
@@ -1487,37 +1510,30 @@ impl Mappo {
             self.items.extend(0..total as u32);
             partial_shuffle(&mut self.items, k, rng);
             self.items.truncate(k);
-            // CLIP: the critic's joint-observation encoding of item (r, i) against the
-            // encoded oracle broadcast of its environment-step r (eq. 5.1–5.4)
+            // the critic's joint-observation encoding and the context c_comm of each sampled
+            // item (r, i)
             let stacked_joint = tp.concat(&enc_joint);
             let stacked_joint = tp.reshape(stacked_joint, &[total, h]);
             let ids = tp.ids(&self.items);
             let je = tp.gather_rows(stacked_joint, ids);
-            gather_msgs(&roll.oracle, &mut self.msgs);
-            let mut item_msgs = Vec::with_capacity(k * n * ml);
-            let mut targets = Vec::with_capacity(k * ml);
-            for &it in &self.items {
-                let (r, i) = (it as usize / n, it as usize % n);
-                item_msgs.extend_from_slice(&self.msgs[r * n * ml..(r + 1) * n * ml]);
-                targets.extend_from_slice(&self.msgs[(r * n + i) * ml..(r * n + i + 1) * ml]);
-            }
-            let width = broadcast_batch(&item_msgs, n, ml, &mut self.tokens, &mut self.lengths);
-            let be = lm.encode_ids(tp, p, &self.tokens, &self.lengths, width);
-            let l_clip = lm.clip_loss(tp, p, je, be);
-            // captioning: each item's own context c_comm towards its own oracle message
-            let l_capt = if ctx.is_empty() {
-                tp.full(&[1], 0.0)
-            } else {
+            let cx = (!ctx.is_empty()).then(|| {
                 let stacked_ctx = tp.concat(&ctx);
-                let c = self.cfg.context_dim;
-                let stacked_ctx = tp.reshape(stacked_ctx, &[total, c]);
+                let stacked_ctx = tp.reshape(stacked_ctx, &[total, self.cfg.context_dim]);
                 let ids = tp.ids(&self.items);
-                let cx = tp.gather_rows(stacked_ctx, ids);
-                lm.caption_loss(tp, p, cx, &targets, ml)
-            };
-            st.clip_loss = tp.value(l_clip)[0] as f64;
-            st.capt_loss = tp.value(l_capt)[0] as f64;
-            lang_terms = Some((l_clip, l_capt));
+                tp.gather_rows(stacked_ctx, ids)
+            });
+            gather_msgs(&roll.oracle, &mut self.msgs);
+            let losses = language_losses(
+                lm,
+                tp,
+                p,
+                (je, cx),
+                (&self.msgs, &self.items, n, ml),
+                (&mut self.tokens, &mut self.lengths),
+            );
+            (st.clip_loss, st.capt_loss) =
+                (tp.value(losses.0)[0] as f64, tp.value(losses.1)[0] as f64);
+            lang_terms = Some(losses);
         }
         // total loss: Σ_k w_k L_k (eq. 5.6) with w_k = 1/|L_{k−1}| (eq. 5.7) when dynamic
         let cur = [
