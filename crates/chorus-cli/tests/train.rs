@@ -470,10 +470,18 @@ fn mappo_run_resumes_to_the_same_csvs() {
     assert_eq!(header.last(), Some(&"sample_message"));
     // this preset gives each predator the team reward: every per-agent return is the team's
     let ret_col = header.iter().position(|&h| h == "return_mean").unwrap();
+    let cap_col = header.iter().position(|&h| h == "captures_mean").unwrap();
     for line in updates.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         let team: f64 = f[ret_col].parse().unwrap();
         let finished: usize = f[2].parse().unwrap();
+        let caught: f64 = f[cap_col].parse().unwrap();
+        if finished == 0 {
+            assert!(caught.is_nan(), "{line}");
+        } else {
+            // magym-5x5 has 1 prey
+            assert!((0.0..=1.0).contains(&caught), "{line}");
+        }
         for &k in &per_agent {
             let r: f64 = f[k].parse().unwrap();
             if finished == 0 {
@@ -496,11 +504,16 @@ fn mappo_run_resumes_to_the_same_csvs() {
         gif.to_str().unwrap(),
     ]);
     assert!(read_bytes(&gif).starts_with(b"GIF8"));
-    // MAPPO takes no intrinsic reward yet: a clear error, not a silent plain run
+    // the intrinsic modes that only ablate `e2s-noveld` are refused with MAPPO as with QMIX
     let mut bad = args(&d.join("c"));
-    bad.extend(["--set".into(), "algo.intrinsic=rnd".into()]);
+    bad.extend([
+        "--set".into(),
+        "algo.intrinsic=rnd".into(),
+        "--set".into(),
+        "algo.intrinsic_mode=llec".into(),
+    ]);
     let e = fails(&bad.iter().map(|s| s.as_str()).collect::<Vec<_>>());
-    assert!(e.contains("algo.intrinsic"), "{e}");
+    assert!(e.contains("algo.intrinsic_mode"), "{e}");
     // the unfinished variant is refused by name
     let mut bad = args(&d.join("d"));
     bad.extend(["--set".into(), "algo.comm=emergent-discrete".into()]);
@@ -521,6 +534,103 @@ fn mappo_run_resumes_to_the_same_csvs() {
         bad.extend(["--set".into(), set.into()]);
         let e = fails(&bad.iter().map(|s| s.as_str()).collect::<Vec<_>>());
         assert!(e.contains(key), "{set}: {e}");
+    }
+}
+
+/// MAPPO with JIM (`configs/climbing_mappo.toml`): the episodic state of every environment
+/// copy's intrinsic module is checkpointed mid-episode, so a run stopped between rollouts and
+/// resumed ends with the CSVs of an uninterrupted one; intrinsic returns are logged apart.
+#[test]
+fn mappo_with_jim_resumes_to_the_same_csvs() {
+    let d = scratch("mappo_jim");
+    let cfg = repo_config("climbing_mappo.toml");
+    let args = |out: &Path, mode: &str| -> Vec<String> {
+        [
+            "train",
+            &cfg,
+            "--out",
+            out.to_str().unwrap(),
+            "--set",
+            "env.preset=2a-c30",
+            "--set",
+            "run.frames=2400",
+            "--set",
+            "run.eval_every=800",
+            "--set",
+            "run.eval_episodes=2",
+            "--set",
+            "run.checkpoint_every=400",
+            "--set",
+            "mappo.n_envs=4",
+            "--set",
+            "mappo.rollout_len=25", // not a multiple of D = 40: checkpoints fall mid-episode
+            "--set",
+            "mappo.epochs=2",
+            "--set",
+            "mappo.hidden=16",
+            "--set",
+            &format!("algo.intrinsic_mode={mode}"),
+            "--quiet",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    for (mode, name) in [("joint", "mappo+jim"), ("local", "mappo+lim")] {
+        let a = d.join(format!("a_{mode}"));
+        ok(&args(&a, mode)
+            .iter()
+            .map(|s| s.as_str())
+            .collect::<Vec<_>>());
+        let b = d.join(format!("b_{mode}"));
+        let o = Command::new(env!("CARGO_BIN_EXE_chorus"))
+            .args(args(&b, mode))
+            .env("CHORUS_STOP_AFTER_FRAMES", "1100")
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        ok(&["train", "--resume", b.to_str().unwrap(), "--quiet"]);
+        for f in ["episodes.csv", "eval.csv", "updates.csv"] {
+            let x = read(&a.join(f));
+            assert!(x.lines().count() > 3, "{f} too short");
+            assert_eq!(
+                x,
+                read(&b.join(f)),
+                "{mode}: {f} differs after stop + resume"
+            );
+        }
+        let episodes = read(&a.join("episodes.csv"));
+        let ints: Vec<f64> = episodes
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(3).unwrap().parse().unwrap())
+            .collect();
+        assert!(ints.len() > 40, "{}", ints.len());
+        assert!(
+            ints.iter().all(|&r| r > 0.0),
+            "{mode}: intrinsic returns {ints:?}"
+        );
+        let updates = read(&a.join("updates.csv"));
+        let header: Vec<&str> = updates.lines().next().unwrap().split(',').collect();
+        let col = |n: &str| header.iter().position(|&h| h == n).unwrap();
+        let last: Vec<&str> = updates.lines().last().unwrap().split(',').collect();
+        let rnd: f64 = last[col("int_rnd_loss")].parse().unwrap();
+        assert!(rnd > 0.0, "{mode}: RND loss {rnd}");
+        assert!(last[col("return_int_mean")].parse::<f64>().unwrap() > 0.0);
+        let info: serde_json::Value = serde_json::from_str(&read(&a.join("run.json"))).unwrap();
+        assert_eq!(info["algorithm"], name);
+    }
+    // without intrinsic rewards the columns say so (NaN), and the climbing game counts no captures
+    let c = d.join("none");
+    let mut plain = args(&c, "joint");
+    plain.extend(["--set".into(), "algo.intrinsic=none".into()]);
+    ok(&plain.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    let updates = read(&c.join("updates.csv"));
+    let header: Vec<&str> = updates.lines().next().unwrap().split(',').collect();
+    let last: Vec<&str> = updates.lines().last().unwrap().split(',').collect();
+    for k in ["return_int_mean", "int_rnd_loss", "captures_mean"] {
+        let v = last[header.iter().position(|&h| h == k).unwrap()];
+        assert_eq!(v, "NaN", "{k}");
     }
 }
 

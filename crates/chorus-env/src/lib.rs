@@ -76,6 +76,12 @@ pub trait Env: Send {
         None
     }
 
+    /// Targets caught so far in the current episode, for tasks that count captures
+    /// (Predator-Prey's preys); `None` for the others.
+    fn captures(&self) -> Option<usize> {
+        None
+    }
+
     /// Steps with externally supplied moves for the environment's scripted, non-learning
     /// entities (Predator-Prey's preys), so that an episode recorded elsewhere replays exactly.
     /// `scripted[j]` is entity `j`'s move in the agents' action numbering. Environments without
@@ -137,6 +143,9 @@ impl<E: Env + ?Sized> Env for Box<E> {
     }
     fn oracle(&self) -> Option<&dyn Oracle> {
         (**self).oracle()
+    }
+    fn captures(&self) -> Option<usize> {
+        (**self).captures()
     }
     fn step_scripted(
         &mut self,

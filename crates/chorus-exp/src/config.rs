@@ -7,7 +7,7 @@ use std::path::Path;
 use chorus_learn::comm::language::LanguageConfig;
 use chorus_learn::intrinsic::jim::{IntrinsicAlgo, IntrinsicMode};
 use chorus_learn::intrinsic::NoveltyConfig;
-use chorus_learn::onpolicy::OnPolicySetup;
+use chorus_learn::onpolicy::{IntrinsicSetup, OnPolicySetup};
 use chorus_learn::ppo::mappo::Comm;
 use chorus_learn::ppo::MappoConfig;
 use chorus_learn::value::{Mixing, QmixConfig, ValueConfig};
@@ -363,12 +363,6 @@ impl Config {
             return Err(bad("algo.beta", "must be a non-negative number"));
         }
         if self.algo.name == LearnerName::Mappo {
-            if self.algo.intrinsic != IntrinsicAlgo::None {
-                return Err(bad(
-                    "algo.intrinsic",
-                    "is not implemented for `algo.name = \"mappo\"` yet (only the value-based learners take intrinsic rewards)",
-                ));
-            }
             if self.algo.comm == Comm::EmergentDiscrete {
                 return Err(bad(
                     "algo.comm",
@@ -431,13 +425,11 @@ impl Config {
     /// The algorithm's display name as in the thesis' figures: `qmix`, `qmix+jim`, `qmix+lim`,
     /// `qmix+jim-llec`, `qmix+jim-eec`, `vdn+rnd`, `iql+noveld-local`, …
     pub fn algorithm_name(&self) -> String {
-        if self.algo.name == LearnerName::Mappo {
-            return match self.algo.comm {
-                Comm::None => "mappo".to_string(),
-                c => c.name().to_string(),
-            };
-        }
-        let base = self.algo.name.name();
+        let base = match (self.algo.name, self.algo.comm) {
+            (LearnerName::Mappo, Comm::None) => "mappo",
+            (LearnerName::Mappo, c) => c.name(),
+            (l, _) => l.name(),
+        };
         let mode = self.algo.intrinsic_mode;
         match self.algo.intrinsic {
             IntrinsicAlgo::None => base.to_string(),
@@ -510,6 +502,12 @@ impl Config {
             frames: self.run.frames,
             seed: self.run.seed,
             language_stop_after: self.algo.language_stop_after,
+            intrinsic: IntrinsicSetup {
+                algo: self.algo.intrinsic,
+                mode: self.algo.intrinsic_mode,
+                novelty: self.novelty().clone(),
+                beta: self.algo.beta,
+            },
         }
     }
 

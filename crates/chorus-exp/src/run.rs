@@ -26,7 +26,7 @@ pub const EVAL_HEADER: &str = "step,return_mean,return_std,success_rate";
 /// messages against the oracle's is added.
 pub const EVAL_HEADER_LANG: &str = "step,return_mean,return_std,success_rate,message_accuracy";
 /// Header of `updates.csv` (MAPPO runs: one row per update).
-pub const UPDATES_HEADER: &str = "step,update,episodes,return_mean,length_mean,success_rate,message_exact,message_token_accuracy,eps,actor_loss,value_loss,entropy,clip_loss,capt_loss,w_actor,w_value,w_clip,w_capt,grad_norm,clip_frac,lr_scale,sample_message";
+pub const UPDATES_HEADER: &str = "step,update,episodes,return_mean,length_mean,success_rate,captures_mean,return_int_mean,message_exact,message_token_accuracy,eps,actor_loss,value_loss,entropy,clip_loss,capt_loss,w_actor,w_value,w_clip,w_capt,grad_norm,clip_frac,lr_scale,int_rnd_loss,int_e3b_loss,sample_message";
 /// Per-agent return columns of `updates.csv`, before `sample_message`: `return_agent_0`, ….
 pub const UPDATES_AGENT_COLUMN: &str = "return_agent_";
 
@@ -55,7 +55,7 @@ struct CheckpointIn {
 }
 
 /// 2: the trainer state is tagged by learner family (MAPPO added).
-const CHECKPOINT_VERSION: u32 = 3;
+const CHECKPOINT_VERSION: u32 = 4;
 
 /// What `run.json` records.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -540,6 +540,15 @@ fn write_update_row(
     let ret = done.iter().map(|e| e.return_ext).sum::<f64>() / k;
     let len = done.iter().map(|e| e.length as f64).sum::<f64>() / k;
     let sr = done.iter().filter(|e| success.judge(e)).count() as f64 / k;
+    let ret_int = if t.intrinsic.is_some() {
+        done.iter().map(|e| e.return_int).sum::<f64>() / k
+    } else {
+        f64::NAN
+    };
+    let (rnd, e3b) = match t.last_intrinsic_loss {
+        Some(l) => (l.rnd, l.e3b),
+        None => (f32::NAN, f32::NAN),
+    };
     let acc = t.last_accuracy;
     let (ex, tok) = if acc.messages > 0 {
         (acc.exact_ratio(), acc.token_accuracy())
@@ -548,10 +557,11 @@ fn write_update_row(
     };
     writeln!(
         w,
-        "{},{},{},{ret},{len},{sr},{ex},{tok},{},{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\"",
+        "{},{},{},{ret},{len},{sr},{},{ret_int},{ex},{tok},{},{},{},{},{},{},{},{},{},{},{},{},{},{rnd},{e3b},{},\"{}\"",
         t.frames(),
         t.learner.updates(),
         done.len(),
+        t.captures,
         t.eps,
         u.actor_loss,
         u.value_loss,

@@ -760,6 +760,10 @@ impl Env for PredatorPrey {
         Some(&self.oracle)
     }
 
+    fn captures(&self) -> Option<usize> {
+        Some(self.alive.len() - self.n_alive)
+    }
+
     fn render(&self) -> Frame {
         let (h, w) = (self.h as i64, self.w as i64);
         let cell = (560 / h.max(w)).clamp(2, 48);

@@ -121,6 +121,7 @@ fn capture_needs_two_adjacent_predators() {
     assert_eq!(out.team_reward, (-0.01f64 + 5.0) as f32);
     assert!(!out.terminated && !out.truncated);
     assert_eq!(r.env.prey_alive(), &[false, true]);
+    assert_eq!(Env::captures(&r.env), Some(1), "the capture is counted");
     // The cell is cleared at once: nobody sees the dead prey, and a predator can enter it.
     for i in 0..4 {
         assert!(
@@ -147,6 +148,7 @@ fn two_captures_in_one_step_terminate() {
     assert_eq!(out.team_reward, (-0.01f64 + 5.0 + 5.0) as f32);
     assert!(out.terminated && !out.truncated);
     assert_eq!(r.env.prey_alive(), &[false, false]);
+    assert_eq!(Env::captures(&r.env), Some(2));
     // A capture and a missed capture in the same step.
     let mut r = Run::new(
         "thesis-9x9",

@@ -17,9 +17,12 @@ use crate::comm::dataset::{Example, LanguageDataset};
 use crate::comm::eps::eps_oracle;
 use crate::comm::language::{LanguageConfig, MessageAccuracy};
 use crate::error::{invalid, LearnError};
+use crate::intrinsic::jim::{IntrinsicAlgo, IntrinsicMode, IntrinsicSet};
+use crate::intrinsic::{NoveltyConfig, NoveltyEpisode, NoveltyLoss, NoveltyState};
 use crate::offpolicy::EpisodeStats;
 use crate::ppo::mappo::{ActOut, Comm, Hidden, MappoState};
 use crate::ppo::{Mappo, MappoConfig, MappoLayout, MappoStats, Rollout};
+use crate::replay::EpisodeLayout;
 
 /// Everything that defines an on-policy run.
 #[derive(Clone, Debug, PartialEq)]
@@ -38,6 +41,36 @@ pub struct OnPolicySetup {
     /// §5.5.2; 0 = never). The ε-oracle decays within them; without a language dataset the
     /// language losses stop and the language learner is frozen, with one they train on.
     pub language_stop_after: u64,
+    /// The intrinsic reward, if any (`algo.intrinsic` with MAPPO).
+    pub intrinsic: IntrinsicSetup,
+}
+
+/// The intrinsic reward of an on-policy run: the modules of the exploration chapter (JIM,
+/// LIM, …) plugged into MAPPO, which the thesis says suits any CTDE learner (§4.8). As with
+/// the value-based learners, rewards are computed at collection with the networks of that
+/// moment, `r_i = r_ext,i + β r_int,i` is what GAE sees, and the modules train once per
+/// rollout on the whole rollout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct IntrinsicSetup {
+    /// `algo.intrinsic` (`none` turns everything here off).
+    pub algo: IntrinsicAlgo,
+    /// `algo.intrinsic_mode`.
+    pub mode: IntrinsicMode,
+    /// The active module's table.
+    pub novelty: NoveltyConfig,
+    /// `algo.beta`.
+    pub beta: f64,
+}
+
+impl Default for IntrinsicSetup {
+    fn default() -> Self {
+        IntrinsicSetup {
+            algo: IntrinsicAlgo::None,
+            mode: IntrinsicMode::Joint,
+            novelty: NoveltyConfig::default(),
+            beta: 0.1,
+        }
+    }
 }
 
 /// One environment copy's unfinished episode, as checkpointed.
@@ -49,6 +82,9 @@ struct CopyState {
     agent_ret: Vec<f64>,
     len: usize,
     max: f32,
+    ret_int: f64,
+    /// The episode's state in each intrinsic module (empty without intrinsic rewards).
+    intrinsic: Vec<NoveltyEpisode>,
 }
 
 /// Serialisable state of the trainer, taken between rollouts.
@@ -62,6 +98,7 @@ pub struct OnPolicyState {
     rng: Rng,
     frames: u64,
     episodes: u64,
+    intrinsic: Vec<NoveltyState>,
 }
 
 /// The loop and everything it owns.
@@ -87,7 +124,7 @@ pub struct OnPolicyTrainer {
     logp: Vec<f32>,
     values: Vec<f32>,
     acts: Vec<usize>,
-    rewards: Vec<f32>,
+    /// Every copy's observations after the current step, before any reset, `[E, N, stride]`.
     next_obs: Vec<f32>,
     final_obs: Vec<f32>,
     final_values: Vec<f32>,
@@ -101,11 +138,28 @@ pub struct OnPolicyTrainer {
     dataset_p: f64,
     ds_actor: Vec<f32>,
     ds_critic: Vec<f32>,
+    /// The intrinsic modules, if any.
+    pub intrinsic: Option<IntrinsicSet>,
+    /// Each copy's episode in each intrinsic module, `[module][copy]`.
+    int_eps: Vec<Vec<NoveltyEpisode>>,
+    beta: f32,
+    /// One step's extrinsic and intrinsic rewards, `[E, N]`, and each copy's outcome.
+    step_ext: Vec<f32>,
+    step_int: Vec<f32>,
+    outcomes: Vec<chorus_env::StepOutcome>,
+    ep_int: Vec<f64>,
+    /// The latest rollout laid out for the intrinsic modules' training step.
+    int_batch: IntrinsicBatch,
+    /// Losses of the latest intrinsic training step.
+    pub last_intrinsic_loss: Option<NoveltyLoss>,
     /// ε of the ε-oracle at the latest rollout.
     pub eps: f64,
     /// Each agent's return (its own rewards summed over the episode), averaged over the
     /// episodes that finished in the latest rollout (NaN when none did).
     pub agent_returns: Vec<f64>,
+    /// Targets caught per episode ([`Env::captures`] at its end), averaged over the episodes
+    /// that finished in the latest rollout (NaN when none did or the task counts none).
+    pub captures: f64,
     /// Message accuracy of the latest rollout's generated messages (language).
     pub last_accuracy: MessageAccuracy,
     /// Statistics of the latest update.
@@ -164,7 +218,42 @@ impl OnPolicyTrainer {
         let mut env_rng = rng.split();
         let streams = (0..cfg.n_envs).map(|_| env_rng.split()).collect();
         let (e, n, s, h) = (cfg.n_envs, spec.n_agents, spec.obs_stride, cfg.hidden);
+        let int = &setup.intrinsic;
+        int.novelty.validate("intrinsic")?;
+        if !(int.beta >= 0.0 && int.beta.is_finite()) {
+            return Err(invalid("algo.beta", "must be a non-negative number"));
+        }
+        // split only when used, so that runs without intrinsic rewards draw what they did
+        let mut int_rng = if int.algo == IntrinsicAlgo::None {
+            Rng::new(0)
+        } else {
+            rng.split()
+        };
+        let intrinsic = IntrinsicSet::new(
+            int.algo,
+            int.mode,
+            &int.novelty,
+            &EpisodeLayout {
+                n_agents: n,
+                obs_dims: spec.obs_dims.clone(),
+                n_actions: spec.n_actions.clone(),
+                max_len: spec.max_steps,
+            },
+            &mut int_rng,
+        )?;
+        let int_eps = intrinsic
+            .as_ref()
+            .map_or_else(Vec::new, |m| m.new_episodes(e));
         Ok(OnPolicyTrainer {
+            intrinsic,
+            int_eps,
+            beta: int.beta as f32,
+            step_ext: vec![0.0; e * n],
+            step_int: vec![0.0; e * n],
+            outcomes: vec![chorus_env::StepOutcome::default(); e],
+            ep_int: vec![0.0; e],
+            int_batch: IntrinsicBatch::default(),
+            last_intrinsic_loss: None,
             roll: Rollout::new(cfg.rollout_len, e, &layout, h, msg_len),
             msg_len,
             oracle: vec![0; e * n * msg_len],
@@ -193,14 +282,14 @@ impl OnPolicyTrainer {
             ep_ret: vec![0.0; e],
             ep_agent_ret: vec![0.0; e * n],
             agent_returns: vec![f64::NAN; n],
+            captures: f64::NAN,
             ep_len: vec![0; e],
             ep_max: vec![f32::NEG_INFINITY; e],
             actions: vec![0; e * n],
             logp: vec![0.0; e * n],
             values: vec![0.0; e * n],
             acts: vec![0; n],
-            rewards: vec![0.0; n],
-            next_obs: vec![0.0; n * s],
+            next_obs: vec![0.0; e * n * s],
             final_obs: vec![0.0; e * n * s],
             final_values: vec![0.0; e * n],
             envs,
@@ -250,6 +339,9 @@ impl OnPolicyTrainer {
             } else {
                 env.reset(seed, obs);
                 self.cont[b] = 0.0;
+                if let Some(m) = &mut self.intrinsic {
+                    m.reset_copy(obs, self.spec.obs_stride, &mut self.int_eps, b);
+                }
             }
         }
         self.started = true;
@@ -286,6 +378,9 @@ impl OnPolicyTrainer {
         let stats = self
             .learner
             .update(&mut self.roll, self.frames, &mut self.rng)?;
+        if self.intrinsic.is_some() {
+            self.train_intrinsic()?;
+        }
         self.update_seconds += started.elapsed().as_secs_f64();
         self.updates_here += 1;
         self.last_update = Some(stats);
@@ -324,6 +419,7 @@ impl OnPolicyTrainer {
         self.learner.take_accuracy();
         self.agent_returns.fill(0.0);
         let mut finished = 0usize;
+        let (mut caught, mut counted) = (0usize, 0usize);
         for t in 0..t_len {
             let o = t * e * stride;
             self.roll.obs[o..o + e * stride].copy_from_slice(&self.obs);
@@ -357,17 +453,36 @@ impl OnPolicyTrainer {
             self.roll.logp[k..k + e * n].copy_from_slice(&self.logp);
             self.roll.values[k..k + e * n].copy_from_slice(&self.values);
             let mut any_trunc = false;
+            let (ns, n_stride) = (self.spec.obs_stride, stride);
             for b in 0..e {
                 for i in 0..n {
                     self.acts[i] = self.actions[b * n + i] as usize;
                 }
-                let out = self.envs[b].step(&self.acts, &mut self.next_obs, &mut self.rewards);
+                self.outcomes[b] = self.envs[b].step(
+                    &self.acts,
+                    &mut self.next_obs[b * n_stride..(b + 1) * n_stride],
+                    &mut self.step_ext[b * n..(b + 1) * n],
+                );
+            }
+            let rewards = &mut self.roll.rewards[k..k + e * n];
+            rewards.copy_from_slice(&self.step_ext);
+            if let Some(m) = &mut self.intrinsic {
+                m.rewards_copies(&self.next_obs, ns, &mut self.int_eps, &mut self.step_int);
+                for (c, r) in self.step_int.chunks_exact(n).enumerate() {
+                    self.ep_int[c] += r.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
+                }
+                for (x, &r) in rewards.iter_mut().zip(&self.step_int) {
+                    *x += self.beta * r;
+                }
+            }
+            for b in 0..e {
+                let out = self.outcomes[b];
+                let next = &self.next_obs[b * n_stride..(b + 1) * n_stride];
                 self.frames += 1;
-                self.roll.rewards[k + b * n..k + (b + 1) * n].copy_from_slice(&self.rewards);
                 self.ep_ret[b] += out.team_reward as f64;
                 for (a, &r) in self.ep_agent_ret[b * n..(b + 1) * n]
                     .iter_mut()
-                    .zip(&self.rewards)
+                    .zip(&self.step_ext[b * n..(b + 1) * n])
                 {
                     *a += r as f64;
                 }
@@ -382,15 +497,14 @@ impl OnPolicyTrainer {
                 if ended {
                     if trunc {
                         any_trunc = true;
-                        self.final_obs[b * stride..(b + 1) * stride]
-                            .copy_from_slice(&self.next_obs);
+                        self.final_obs[b * stride..(b + 1) * stride].copy_from_slice(next);
                     }
                     self.episodes += 1;
                     done.push(EpisodeStats {
                         step: self.frames,
                         episode: self.episodes,
                         return_ext: self.ep_ret[b],
-                        return_int: 0.0,
+                        return_int: self.ep_int[b],
                         length: self.ep_len[b],
                         max_reward: self.ep_max[b],
                         terminated: out.terminated,
@@ -405,14 +519,22 @@ impl OnPolicyTrainer {
                         *a = 0.0;
                     }
                     finished += 1;
+                    if let Some(c) = self.envs[b].captures() {
+                        caught += c;
+                        counted += 1;
+                    }
                     self.ep_ret[b] = 0.0;
+                    self.ep_int[b] = 0.0;
                     self.ep_len[b] = 0;
                     self.ep_max[b] = f32::NEG_INFINITY;
                     let seed = self.streams[b].next_u64();
                     self.envs[b].reset(seed, obs);
                     self.cont[b] = 0.0;
+                    if let Some(m) = &mut self.intrinsic {
+                        m.reset_copy(obs, ns, &mut self.int_eps, b);
+                    }
                 } else {
-                    obs.copy_from_slice(&self.next_obs);
+                    obs.copy_from_slice(next);
                     self.cont[b] = 1.0;
                 }
             }
@@ -423,6 +545,11 @@ impl OnPolicyTrainer {
                 self.roll.final_values[k..k + e * n].copy_from_slice(&self.final_values);
             }
         }
+        self.captures = if counted == 0 {
+            f64::NAN
+        } else {
+            caught as f64 / counted as f64
+        };
         for m in &mut self.agent_returns {
             *m = if finished == 0 {
                 f64::NAN
@@ -606,6 +733,8 @@ impl OnPolicyTrainer {
                     agent_ret: self.ep_agent_ret[b * n..(b + 1) * n].to_vec(),
                     len: self.ep_len[b],
                     max: self.ep_max[b],
+                    ret_int: self.ep_int[b],
+                    intrinsic: self.int_eps.iter().map(|m| m[b].clone()).collect(),
                 })
                 .collect(),
             hidden: self.hidden.clone(),
@@ -614,6 +743,7 @@ impl OnPolicyTrainer {
             rng: self.rng.clone(),
             frames: self.frames,
             episodes: self.episodes,
+            intrinsic: self.intrinsic.as_ref().map_or_else(Vec::new, |m| m.state()),
         }
     }
 
@@ -628,6 +758,15 @@ impl OnPolicyTrainer {
             ));
         }
         self.learner.restore(s.learner)?;
+        match &mut self.intrinsic {
+            Some(m) => m.restore(s.intrinsic)?,
+            None if s.intrinsic.is_empty() => {}
+            None => {
+                return Err(LearnError::Checkpoint(
+                    "the checkpoint has intrinsic modules, the config none".into(),
+                ))
+            }
+        }
         let n = self.spec.n_agents;
         let stride = n * self.spec.obs_stride;
         for (b, c) in s.copies.into_iter().enumerate() {
@@ -646,6 +785,15 @@ impl OnPolicyTrainer {
             }
             self.ep_len[b] = c.len;
             self.ep_max[b] = c.max;
+            self.ep_int[b] = c.ret_int;
+            if c.intrinsic.len() != self.int_eps.len() {
+                return Err(LearnError::Checkpoint(
+                    "intrinsic modules of the checkpoint and the config differ".into(),
+                ));
+            }
+            for (m, ep) in self.int_eps.iter_mut().zip(c.intrinsic) {
+                m[b] = ep;
+            }
         }
         self.hidden = s.hidden;
         self.cont = s.cont;
@@ -660,4 +808,65 @@ impl OnPolicyTrainer {
     pub fn update_flops(&self) -> f64 {
         self.learner.update_flops(self.roll.t_len, self.roll.n_envs)
     }
+
+    /// One training step of the intrinsic modules on the latest rollout: every observation
+    /// of it for RND, every transition that stays inside an episode for E3B's inverse model
+    /// (a step that ends an episode is followed by the next episode's first observation).
+    fn train_intrinsic(&mut self) -> Result<(), LearnError> {
+        let Some(m) = &mut self.intrinsic else {
+            return Ok(());
+        };
+        let (t_len, e, n) = (self.roll.t_len, self.roll.n_envs, self.spec.n_agents);
+        let s = self.spec.obs_stride;
+        let dims = &self.spec.obs_dims;
+        let bt = &mut self.int_batch;
+        bt.obs.resize_with(n, Vec::new);
+        bt.actions.resize_with(n, Vec::new);
+        bt.joint.clear();
+        for (i, (o, a)) in bt.obs.iter_mut().zip(&mut bt.actions).enumerate() {
+            o.clear();
+            a.clear();
+            for r in 0..(t_len + 1) * e {
+                let x = (r * n + i) * s;
+                o.extend_from_slice(&self.roll.obs[x..x + dims[i]]);
+            }
+            a.extend((0..t_len * e).map(|r| self.roll.actions[r * n + i]));
+        }
+        for r in 0..(t_len + 1) * e {
+            for (i, &d) in dims.iter().enumerate() {
+                let x = (r * n + i) * s;
+                bt.joint.extend_from_slice(&self.roll.obs[x..x + d]);
+            }
+        }
+        bt.obs_mask.clear();
+        bt.obs_mask.resize((t_len + 1) * e, 1.0);
+        bt.mask.clear();
+        bt.mask.extend(
+            self.roll.terminated[..t_len * e]
+                .iter()
+                .zip(&self.roll.truncated)
+                .map(|(&a, &b)| if a + b > 0.0 { 0.0 } else { 1.0 }),
+        );
+        let loss = m.train_on(
+            &bt.obs,
+            &bt.joint,
+            &bt.actions,
+            &bt.obs_mask,
+            &bt.mask,
+            t_len,
+            e,
+        )?;
+        self.last_intrinsic_loss = Some(loss);
+        Ok(())
+    }
+}
+
+/// The latest rollout in the layout [`IntrinsicSet::train_on`] reads (buffers reused).
+#[derive(Default)]
+struct IntrinsicBatch {
+    obs: Vec<Vec<f32>>,
+    joint: Vec<f32>,
+    actions: Vec<Vec<u32>>,
+    obs_mask: Vec<f32>,
+    mask: Vec<f32>,
 }

@@ -389,3 +389,98 @@ fn episode_batched_rewards_equal_step_by_step_rewards() {
         }
     }
 }
+
+#[test]
+fn copies_side_by_side_keep_their_own_episodes() {
+    // the on-policy loop steps E environment copies together through one module set
+    // (`rewards_copies`), each copy's episodic state kept apart: every copy's rewards must be
+    // those of its episode run alone, also when one copy's episode ends and restarts
+    let layout = EpisodeLayout {
+        n_agents: 2,
+        obs_dims: vec![4, 4],
+        n_actions: vec![3, 3],
+        max_len: 10,
+    };
+    let cfg = NoveltyConfig {
+        embed: 8,
+        hidden: 32,
+        ..NoveltyConfig::default()
+    };
+    let stride = 5; // obs_stride > obs_dim: padding must be skipped
+                    // joint observation of copy c at step t: one-hot cells that revisit, distinct per copy
+    let obs = |c: usize, t: usize| -> Vec<f32> {
+        let mut v = vec![0.0; 2 * stride];
+        v[(t * (c + 1)) % 3] = 1.0;
+        v[stride + (t + c) % 4] = 1.0;
+        v[4] = 7.0; // padding slot, ignored
+        v
+    };
+    let (copies, steps, restart) = (3usize, 8usize, 4usize); // copy 1 restarts after step 4
+    for algo in [
+        IntrinsicAlgo::Noveld,
+        IntrinsicAlgo::E3b,
+        IntrinsicAlgo::E2sNoveld,
+    ] {
+        for mode in [IntrinsicMode::Joint, IntrinsicMode::Local] {
+            let make = || {
+                IntrinsicSet::new(algo, mode, &cfg, &layout, &mut Rng::new(3))
+                    .unwrap()
+                    .unwrap()
+            };
+            // side by side
+            let mut set = make();
+            let mut eps = set.new_episodes(copies);
+            let mut shared = make(); // one episodic state for all copies: must differ
+            let mut ep_t = vec![0usize; copies];
+            for c in 0..copies {
+                set.reset_copy(&obs(c, 0), stride, &mut eps, c);
+            }
+            shared.reset(&obs(0, 0), stride);
+            let mut together = vec![vec![]; copies];
+            let mut naive = vec![vec![]; copies];
+            let mut out = vec![0.0; copies * 2];
+            for t in 0..steps {
+                let next: Vec<f32> = (0..copies).flat_map(|c| obs(c, ep_t[c] + 1)).collect();
+                set.rewards_copies(&next, stride, &mut eps, &mut out);
+                for c in 0..copies {
+                    together[c].extend_from_slice(&out[c * 2..c * 2 + 2]);
+                    let mut r = [0.0; 2];
+                    shared.rewards(&next[c * 2 * stride..], stride, &mut r);
+                    naive[c].extend_from_slice(&r);
+                    ep_t[c] += 1;
+                }
+                if t == restart {
+                    ep_t[1] = 0;
+                    set.reset_copy(&obs(1, 0), stride, &mut eps, 1);
+                }
+            }
+            // each copy alone
+            for (c, together_c) in together.iter().enumerate() {
+                let mut alone = make();
+                let mut rewards = Vec::new();
+                let mut tt = 0;
+                alone.reset(&obs(c, 0), stride);
+                for t in 0..steps {
+                    let mut r = [0.0; 2];
+                    alone.rewards(&obs(c, tt + 1), stride, &mut r);
+                    rewards.extend_from_slice(&r);
+                    tt += 1;
+                    if c == 1 && t == restart {
+                        tt = 0;
+                        alone.reset(&obs(1, 0), stride);
+                    }
+                }
+                for (x, y) in rewards.iter().zip(together_c) {
+                    assert!(
+                        (x - y).abs() <= 1e-5 * (1.0 + x.abs()),
+                        "{algo:?} {mode:?} copy {c}: {rewards:?} vs {together_c:?}"
+                    );
+                }
+            }
+            assert_ne!(
+                together, naive,
+                "{algo:?} {mode:?}: one shared episodic state should give other rewards"
+            );
+        }
+    }
+}

@@ -24,6 +24,7 @@ fn trainer_comm(
         frames: 1_000_000,
         seed,
         language_stop_after: 0,
+        intrinsic: Default::default(),
     };
     let (env, preset) = (env.to_string(), preset.to_string());
     OnPolicyTrainer::new(
@@ -208,6 +209,7 @@ fn tiny(comm: Comm, lang: LanguageConfig) -> OnPolicyTrainer {
         frames: 1000,
         seed: 9,
         language_stop_after: 0,
+        intrinsic: Default::default(),
     };
     let mut tr = OnPolicyTrainer::new(
         || {
@@ -490,6 +492,7 @@ fn referential_trainer(
         frames: updates as u64 * 64,
         seed: 1,
         language_stop_after: stop_after,
+        intrinsic: Default::default(),
     };
     OnPolicyTrainer::new(|| Ok(Box::new(Referential::new())), &setup).unwrap()
 }

@@ -114,6 +114,23 @@ impl E3b {
         &self.cinv
     }
 
+    /// `I/λ`, the `C⁻¹` of an episode that has seen nothing (`[k, k]`).
+    pub fn fresh_inverse_covariance(&self) -> Vec<f64> {
+        let k = self.embed();
+        let mut c = vec![0.0; k * k];
+        for i in 0..k {
+            c[i * k + i] = 1.0 / self.ridge;
+        }
+        c
+    }
+
+    /// Exchanges the episode's `C⁻¹` with `other` (same size), so that one module serves
+    /// several episodes running side by side (the on-policy loop's environment copies).
+    pub fn swap_inverse_covariance(&mut self, other: &mut Vec<f64>) {
+        debug_assert_eq!(other.len(), self.cinv.len());
+        std::mem::swap(&mut self.cinv, other);
+    }
+
     /// `b = ψᵀC⁻¹ψ` for an embedding `ψ` (eq. 4.3), then adds `ψψᵀ` to `C` (Sherman–Morrison).
     pub fn bonus_of_embedding(&mut self, psi: &[f32]) -> f32 {
         let k = self.embed();
@@ -144,18 +161,27 @@ impl E3b {
     /// the rows before it in `C`), into `out[..rows]`: one batched forward of the encoder,
     /// then the sequential Sherman–Morrison updates.
     pub fn bonus_rows(&mut self, x: &[f32], rows: usize, out: &mut [f32]) {
-        let mut s = std::mem::take(&mut self.scratch);
-        let mut psi_buf = std::mem::take(&mut self.psi);
         let k = self.embed();
-        let inp = self.encoder.layers[0].inp;
-        let psi = forward_into(&self.params, &self.encoder, &x[..rows * inp], rows, &mut s);
-        psi_buf.clear();
-        psi_buf.extend_from_slice(psi);
+        let mut psi = Vec::new();
+        self.embed_rows(x, rows, &mut psi);
         for (r, o) in out[..rows].iter_mut().enumerate() {
-            *o = self.bonus_of_embedding(&psi_buf[r * k..(r + 1) * k]);
+            *o = self.bonus_of_embedding(&psi[r * k..(r + 1) * k]);
         }
+        self.psi = psi;
+    }
+
+    /// `ψ` of the `rows` rows of `x: [rows, inp]` (one batched forward), into `psi`
+    /// (`[rows, k]`; its allocation is reused: pass back the same buffer).
+    pub fn embed_rows(&mut self, x: &[f32], rows: usize, psi: &mut Vec<f32>) {
+        let mut s = std::mem::take(&mut self.scratch);
+        if psi.capacity() == 0 {
+            *psi = std::mem::take(&mut self.psi);
+        }
+        let inp = self.encoder.layers[0].inp;
+        let out = forward_into(&self.params, &self.encoder, &x[..rows * inp], rows, &mut s);
+        psi.clear();
+        psi.extend_from_slice(out);
         self.scratch = s;
-        self.psi = psi_buf;
     }
 
     /// One Adam step of the inverse-dynamics loss: `MSE(g([ψ(s_t), ψ(s_{t+1})]), one-hot a_t)`

@@ -9,7 +9,7 @@
 use chorus_rng::Rng;
 use serde::{Deserialize, Serialize};
 
-use super::{Novelty, NoveltyConfig, NoveltyLoss, NoveltyState, RewardKind};
+use super::{Novelty, NoveltyConfig, NoveltyEpisode, NoveltyLoss, NoveltyState, RewardKind};
 use crate::error::{invalid, LearnError};
 use crate::replay::{Batch, EpisodeLayout};
 
@@ -227,47 +227,128 @@ impl IntrinsicSet {
         }
     }
 
+    /// Episodic states for `copies` episodes running side by side, `[module][copy]`, each to
+    /// be started by [`IntrinsicSet::reset_copy`].
+    pub fn new_episodes(&self, copies: usize) -> Vec<Vec<NoveltyEpisode>> {
+        self.modules
+            .iter()
+            .map(|m| (0..copies).map(|_| m.new_episode()).collect())
+            .collect()
+    }
+
+    /// [`IntrinsicSet::reset`] of copy `c`'s episode, whose state is `eps[·][c]`.
+    pub fn reset_copy(
+        &mut self,
+        obs: &[f32],
+        stride: usize,
+        eps: &mut [Vec<NoveltyEpisode>],
+        c: usize,
+    ) {
+        for (m, e) in self.modules.iter_mut().zip(eps.iter_mut()) {
+            m.swap_episode(&mut e[c]);
+        }
+        self.reset(obs, stride);
+        for (m, e) in self.modules.iter_mut().zip(eps.iter_mut()) {
+            m.swap_episode(&mut e[c]);
+        }
+    }
+
+    /// The intrinsic rewards of one step of `copies` episodes side by side: `next_obs` is
+    /// `[copies, N, stride]`, copy `c`'s state is `eps[·][c]`, rewards go to `out: [copies, N]`
+    /// (JIM: the joint reward for every agent; LIM: each agent its own). The same rewards as
+    /// [`IntrinsicSet::rewards`] with each copy's state swapped in, the networks run once per
+    /// step on all copies.
+    pub fn rewards_copies(
+        &mut self,
+        next_obs: &[f32],
+        stride: usize,
+        eps: &mut [Vec<NoveltyEpisode>],
+        out: &mut [f32],
+    ) {
+        let n = self.layout.n_agents;
+        let copies = eps.first().map_or(0, |e| e.len());
+        self.step_r.resize(copies, 0.0);
+        self.gather.clear();
+        if self.joint {
+            for c in 0..copies {
+                for i in 0..n {
+                    let o = (c * n + i) * stride;
+                    self.gather
+                        .extend_from_slice(&next_obs[o..o + self.layout.obs_dims[i]]);
+                }
+            }
+            self.modules[0].rewards_episodes(&self.gather, &mut eps[0], &mut self.step_r);
+            for (c, &r) in self.step_r.iter().enumerate() {
+                out[c * n..(c + 1) * n].fill(r);
+            }
+        } else {
+            for i in 0..n {
+                let d = self.layout.obs_dims[i];
+                self.gather.clear();
+                for c in 0..copies {
+                    let o = (c * n + i) * stride;
+                    self.gather.extend_from_slice(&next_obs[o..o + d]);
+                }
+                self.modules[i].rewards_episodes(&self.gather, &mut eps[i], &mut self.step_r);
+                for (c, &r) in self.step_r.iter().enumerate() {
+                    out[c * n + i] = r;
+                }
+            }
+        }
+    }
+
     /// Trains every module on the replay batch the learner just used; LIM reports the mean
     /// over agents.
     pub fn train(&mut self, batch: &Batch) -> Result<NoveltyLoss, LearnError> {
-        let (t, b) = (batch.max_len, batch.size);
+        self.train_on(
+            &batch.obs,
+            &batch.joint,
+            &batch.actions,
+            &batch.obs_mask,
+            &batch.mask,
+            batch.max_len,
+            batch.size,
+        )
+    }
+
+    /// Trains every module on `[T, B]` transitions: per agent observations `obs[i]:
+    /// [T+1, B, obs_i]` and actions `actions[i]: [T, B]`, the joint observation `joint:
+    /// [T+1, B, Σ obs]`, `obs_mask: [T+1, B]` (rows RND trains on) and `mask: [T, B]`
+    /// (transitions the inverse model trains on). LIM reports the mean over agents.
+    #[allow(clippy::too_many_arguments)]
+    pub fn train_on(
+        &mut self,
+        obs: &[Vec<f32>],
+        joint: &[f32],
+        actions: &[Vec<u32>],
+        obs_mask: &[f32],
+        mask: &[f32],
+        t: usize,
+        b: usize,
+    ) -> Result<NoveltyLoss, LearnError> {
         let n = self.layout.n_agents;
         if self.joint {
             let a: usize = self.layout.n_actions.iter().sum();
             self.onehot.clear();
             self.onehot.resize(t * b * a, 0.0);
-            for j in 0..t * b {
-                let mut off = 0;
-                for i in 0..n {
-                    self.onehot[j * a + off + batch.actions[i][j] as usize] = 1.0;
-                    off += self.layout.n_actions[i];
+            let mut off = 0;
+            for (acts, &k) in actions[..n].iter().zip(&self.layout.n_actions) {
+                for (j, &x) in acts[..t * b].iter().enumerate() {
+                    self.onehot[j * a + off + x as usize] = 1.0;
                 }
+                off += k;
             }
-            self.modules[0].train(
-                &batch.joint,
-                &batch.obs_mask,
-                &self.onehot,
-                &batch.mask,
-                t,
-                b,
-            )
+            self.modules[0].train(joint, obs_mask, &self.onehot, mask, t, b)
         } else {
             let mut total = NoveltyLoss::default();
             for i in 0..n {
                 let a = self.layout.n_actions[i];
                 self.onehot.clear();
                 self.onehot.resize(t * b * a, 0.0);
-                for j in 0..t * b {
-                    self.onehot[j * a + batch.actions[i][j] as usize] = 1.0;
+                for (j, &x) in actions[i][..t * b].iter().enumerate() {
+                    self.onehot[j * a + x as usize] = 1.0;
                 }
-                let l = self.modules[i].train(
-                    &batch.obs[i],
-                    &batch.obs_mask,
-                    &self.onehot,
-                    &batch.mask,
-                    t,
-                    b,
-                )?;
+                let l = self.modules[i].train(&obs[i], obs_mask, &self.onehot, mask, t, b)?;
                 total.rnd += l.rnd / n as f32;
                 total.e3b += l.e3b / n as f32;
             }

@@ -131,6 +131,35 @@ pub struct NoveltyState {
     e3b: Option<E3bState>,
 }
 
+/// The episodic part of a [`Novelty`] module — NovelD's previous novelty, the first-visit set
+/// and E3B's `C⁻¹` — held apart from the networks so that one module can serve several
+/// episodes running side by side ([`Novelty::swap_episode`]; the on-policy loop keeps one per
+/// environment copy and checkpoints them, since its checkpoints fall inside episodes).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NoveltyEpisode {
+    last_nov: f32,
+    /// Sorted when serialised, so that a checkpoint does not depend on hash order.
+    #[serde(with = "sorted_set")]
+    visited: HashSet<u64>,
+    cinv: Vec<f64>,
+}
+
+mod sorted_set {
+    use std::collections::HashSet;
+
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(set: &HashSet<u64>, s: S) -> Result<S::Ok, S::Error> {
+        let mut v: Vec<u64> = set.iter().copied().collect();
+        v.sort_unstable();
+        v.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<HashSet<u64>, D::Error> {
+        Ok(Vec::<u64>::deserialize(d)?.into_iter().collect())
+    }
+}
+
 /// Losses of one training step.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct NoveltyLoss {
@@ -236,6 +265,29 @@ impl Novelty {
         self.kind
     }
 
+    /// The episodic state of an episode that has not started (call [`Novelty::reset`] on it,
+    /// swapped in, at its first observation).
+    pub fn new_episode(&self) -> NoveltyEpisode {
+        NoveltyEpisode {
+            last_nov: 0.0,
+            visited: HashSet::new(),
+            cinv: self
+                .e3b
+                .as_ref()
+                .map_or_else(Vec::new, |e| e.fresh_inverse_covariance()),
+        }
+    }
+
+    /// Exchanges the module's episodic state with `ep` (O(1), nothing copied): swap an
+    /// episode in, compute its rewards or reset it, swap it back out.
+    pub fn swap_episode(&mut self, ep: &mut NoveltyEpisode) {
+        std::mem::swap(&mut self.last_nov, &mut ep.last_nov);
+        std::mem::swap(&mut self.visited, &mut ep.visited);
+        if let Some(e) = &mut self.e3b {
+            e.swap_inverse_covariance(&mut ep.cinv);
+        }
+    }
+
     /// Episode start with first observation `x0`: resets the episodic parts (`C⁻¹ = I/λ`,
     /// visited set) and primes them with `x0` (`last_nov = RND(x0)`, `ψ(x0)` into `C`), as
     /// the authors' `reset_int_reward` does.
@@ -275,33 +327,69 @@ impl Novelty {
             e.bonus_rows(xs, rows, &mut bon);
         }
         for (j, o) in out[..rows].iter_mut().enumerate() {
-            let first_visit = self.visited.insert(hash_row(&xs[j * inp..(j + 1) * inp]));
-            let (nov, b) = (nov[j], bon[j]);
-            let llec = |s: &mut Self| {
-                let r = (nov - s.alpha * s.last_nov).max(0.0);
-                s.last_nov = nov;
-                r
-            };
-            *o = match self.kind {
-                RewardKind::Rnd => nov,
-                RewardKind::NovelD { gate } => {
-                    let r = llec(self);
-                    if gate && !first_visit {
-                        0.0
-                    } else {
-                        r
-                    }
-                }
-                RewardKind::E3b => b,
-                RewardKind::DoubleTimescale { llec: l, eec } => {
-                    let f1 = if l { llec(self) } else { 1.0 };
-                    let f2 = if eec { (2.0 * b).max(0.0).sqrt() } else { 1.0 };
-                    f1 * f2
-                }
-            };
+            *o = self.combine(&xs[j * inp..(j + 1) * inp], nov[j], bon[j]);
         }
         self.nov = nov;
         self.bon = bon;
+    }
+
+    /// The rewards of `rows` transitions of *different* episodes, row `j` of `xs: [rows, inp]`
+    /// belonging to the episode whose state is `eps[j]`, into `out[..rows]`: each row's
+    /// reward is the one [`Novelty::reward`] gives with `eps[j]` swapped in, and `eps[j]`
+    /// advances as it would. The networks run once on all rows.
+    pub fn rewards_episodes(&mut self, xs: &[f32], eps: &mut [NoveltyEpisode], out: &mut [f32]) {
+        let (inp, rows) = (self.inp, eps.len());
+        let mut nov = std::mem::take(&mut self.nov);
+        let mut psi = std::mem::take(&mut self.bon);
+        nov.resize(rows, 0.0);
+        if let Some(r) = &mut self.rnd {
+            r.novelty_rows(xs, rows, &mut nov);
+        }
+        let k = match &mut self.e3b {
+            Some(e) => {
+                e.embed_rows(xs, rows, &mut psi);
+                psi.len() / rows.max(1)
+            }
+            None => 0,
+        };
+        for (j, (o, ep)) in out[..rows].iter_mut().zip(eps.iter_mut()).enumerate() {
+            self.swap_episode(ep);
+            let b = match &mut self.e3b {
+                Some(e) => e.bonus_of_embedding(&psi[j * k..(j + 1) * k]),
+                None => 0.0,
+            };
+            *o = self.combine(&xs[j * inp..(j + 1) * inp], nov[j], b);
+            self.swap_episode(ep);
+        }
+        self.nov = nov;
+        self.bon = psi;
+    }
+
+    /// One row's reward from its novelty `nov` and bonus `b`, advancing the episodic state.
+    fn combine(&mut self, x: &[f32], nov: f32, b: f32) -> f32 {
+        let first_visit = self.visited.insert(hash_row(x));
+        let mut llec = || {
+            let r = (nov - self.alpha * self.last_nov).max(0.0);
+            self.last_nov = nov;
+            r
+        };
+        match self.kind {
+            RewardKind::Rnd => nov,
+            RewardKind::NovelD { gate } => {
+                let r = llec();
+                if gate && !first_visit {
+                    0.0
+                } else {
+                    r
+                }
+            }
+            RewardKind::E3b => b,
+            RewardKind::DoubleTimescale { llec: l, eec } => {
+                let f1 = if l { llec() } else { 1.0 };
+                let f2 = if eec { (2.0 * b).max(0.0).sqrt() } else { 1.0 };
+                f1 * f2
+            }
+        }
     }
 
     /// Trains the networks on a replay batch: `obs: [T+1, B, inp]` with `obs_mask: [T+1, B]`,
