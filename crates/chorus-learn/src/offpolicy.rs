@@ -398,31 +398,13 @@ impl OffPolicyTrainer {
     /// One greedy episode (ε = 0, no learning, no intrinsic reward) on `env` from `seed`.
     /// Uses neither the training environment nor the training generator.
     pub fn evaluate(&mut self, env: &mut dyn Env, seed: u64) -> EpisodeStats {
-        let spec = env.spec().clone();
-        let mut obs = vec![0.0; spec.obs_len()];
-        let mut rewards = vec![0.0; spec.n_agents];
-        let mut actions = vec![0; spec.n_agents];
+        let stride = env.spec().obs_stride;
         let mut unused = Rng::new(0);
-        env.reset(seed, &mut obs);
         self.learner.begin_episode();
-        let mut st = EpisodeStats {
-            max_reward: f32::NEG_INFINITY,
-            step: self.frames,
-            ..EpisodeStats::default()
-        };
-        loop {
-            self.learner
-                .act(&obs, spec.obs_stride, 0.0, &mut unused, &mut actions);
-            let out = env.step(&actions, &mut obs, &mut rewards);
-            st.return_ext += out.team_reward as f64;
-            st.max_reward = st.max_reward.max(out.team_reward);
-            st.length += 1;
-            if out.terminated || out.truncated || st.length >= spec.max_steps {
-                st.terminated = out.terminated;
-                break;
-            }
-        }
-        st
+        let learner = &mut self.learner;
+        greedy_episode(env, seed, self.frames, |obs, actions| {
+            learner.act(obs, stride, 0.0, &mut unused, actions)
+        })
     }
 
     /// The state to checkpoint (call between episodes).
@@ -474,4 +456,37 @@ impl OffPolicyTrainer {
                 .as_ref()
                 .map_or(0.0, |m| m.train_flops(t, b, novelty))
     }
+}
+
+/// Plays one episode of `env` from `seed` with `act(observations, actions)` choosing every
+/// step's actions, and returns its statistics (`step` = `frames`). The greedy evaluation of
+/// both training loops.
+pub(crate) fn greedy_episode(
+    env: &mut dyn Env,
+    seed: u64,
+    frames: u64,
+    mut act: impl FnMut(&[f32], &mut [usize]),
+) -> EpisodeStats {
+    let spec = env.spec().clone();
+    let mut obs = vec![0.0; spec.obs_len()];
+    let mut rewards = vec![0.0; spec.n_agents];
+    let mut actions = vec![0; spec.n_agents];
+    env.reset(seed, &mut obs);
+    let mut st = EpisodeStats {
+        max_reward: f32::NEG_INFINITY,
+        step: frames,
+        ..EpisodeStats::default()
+    };
+    loop {
+        act(&obs, &mut actions);
+        let out = env.step(&actions, &mut obs, &mut rewards);
+        st.return_ext += out.team_reward as f64;
+        st.max_reward = st.max_reward.max(out.team_reward);
+        st.length += 1;
+        if out.terminated || out.truncated || st.length >= spec.max_steps {
+            st.terminated = out.terminated;
+            break;
+        }
+    }
+    st
 }

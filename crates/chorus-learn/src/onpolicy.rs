@@ -19,7 +19,7 @@ use crate::comm::language::{LanguageConfig, MessageAccuracy};
 use crate::error::{invalid, LearnError};
 use crate::intrinsic::jim::{IntrinsicAlgo, IntrinsicMode, IntrinsicSet};
 use crate::intrinsic::{NoveltyConfig, NoveltyEpisode, NoveltyLoss, NoveltyState};
-use crate::offpolicy::EpisodeStats;
+use crate::offpolicy::{greedy_episode, EpisodeStats};
 use crate::ppo::mappo::{ActOut, Comm, Hidden, MappoState};
 use crate::ppo::{Mappo, MappoConfig, MappoLayout, MappoStats, Rollout};
 use crate::replay::EpisodeLayout;
@@ -613,16 +613,16 @@ impl OnPolicyTrainer {
     /// agents send their own generated messages (ε = 0), written to `sent` (`[N, msg_len]`)
     /// when given.
     pub fn act_greedy(&mut self, obs: &[f32], actions: &mut [usize], sent: Option<&mut [u32]>) {
-        let n = self.spec.n_agents;
-        let mut a = vec![0u32; n];
-        let mut lp = vec![0.0; n];
-        let mut v = vec![0.0; n];
+        let (n, l) = (self.spec.n_agents, self.msg_len);
+        // one copy's slices of the rollout buffers (overwritten by the next collection anyway)
+        let a = &mut self.actions[..n];
+        let lp = &mut self.logp[..n];
+        let v = &mut self.values[..n];
+        let oracle = &mut self.oracle[..n * l];
+        let own = &mut self.sent[..n * l];
         let mut unused = Rng::new(0);
         let cont = [self.eval_cont];
-        let l = self.msg_len;
-        let mut oracle = vec![0u32; n * l];
-        Self::describe(&self.envs[..1], &self.spec, obs, l, &mut oracle);
-        let mut own = vec![0u32; n * l];
+        Self::describe(&self.envs[..1], &self.spec, obs, l, oracle);
         let comm = self.learner.comm();
         self.learner.act(
             obs,
@@ -631,12 +631,12 @@ impl OnPolicyTrainer {
             &mut self.eval_hidden,
             true,
             &mut unused,
-            &oracle,
+            oracle,
             0.0,
             ActOut {
-                actions: &mut a,
-                logp: &mut lp,
-                values: &mut v,
+                actions: a,
+                logp: lp,
+                values: v,
                 sent: comm.token_messages().then_some(&mut own[..]),
             },
         );
@@ -645,7 +645,7 @@ impl OnPolicyTrainer {
             s[..k].copy_from_slice(&own[..k]);
         }
         self.eval_cont = 1.0;
-        for (x, &y) in actions.iter_mut().zip(&a) {
+        for (x, &y) in actions.iter_mut().zip(a.iter()) {
             *x = y as usize;
         }
     }
@@ -653,29 +653,12 @@ impl OnPolicyTrainer {
     /// One greedy episode on `env` from `seed` (neither the training copies nor their
     /// generators are touched).
     pub fn evaluate(&mut self, env: &mut dyn Env, seed: u64) -> EpisodeStats {
-        let spec = env.spec().clone();
-        let mut obs = vec![0.0; spec.obs_len()];
-        let mut rewards = vec![0.0; spec.n_agents];
-        let mut actions = vec![0; spec.n_agents];
-        env.reset(seed, &mut obs);
         self.begin_episode();
         let saved = self.learner.take_accuracy();
-        let mut st = EpisodeStats {
-            max_reward: f32::NEG_INFINITY,
-            step: self.frames,
-            ..EpisodeStats::default()
-        };
-        loop {
-            self.act_greedy(&obs, &mut actions, None);
-            let out = env.step(&actions, &mut obs, &mut rewards);
-            st.return_ext += out.team_reward as f64;
-            st.max_reward = st.max_reward.max(out.team_reward);
-            st.length += 1;
-            if out.terminated || out.truncated || st.length >= spec.max_steps {
-                st.terminated = out.terminated;
-                break;
-            }
-        }
+        let frames = self.frames;
+        let mut st = greedy_episode(env, seed, frames, |obs, actions| {
+            self.act_greedy(obs, actions, None)
+        });
         let acc = self.learner.take_accuracy();
         st.message_accuracy = if acc.messages > 0 {
             acc.exact_ratio()
