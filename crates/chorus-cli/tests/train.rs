@@ -634,6 +634,148 @@ fn mappo_with_jim_resumes_to_the_same_csvs() {
     }
 }
 
+/// `run.init_from` (the thesis' 9×9 → 15×15 transfer, §5.5.2): a new run starts from a trained
+/// run's networks. With learning rates of 1e-12 one update changes nothing visible, so the
+/// fine-tuned run's greedy episodes equal the source's; a fresh run's do not; the 15×15
+/// transfer loads; a missing folder or a source of another variant is an error naming the key.
+#[test]
+fn init_from_starts_from_a_trained_run() {
+    let d = scratch("init_from");
+    let cfg = repo_config("predator_prey.toml");
+    let base = |out: &Path, frames: &str| -> Vec<String> {
+        [
+            "train",
+            &cfg,
+            "--out",
+            out.to_str().unwrap(),
+            "--set",
+            &format!("run.frames={frames}"),
+            "--set",
+            "run.eval_every=100000",
+            "--set",
+            "run.eval_episodes=1",
+            "--set",
+            "run.checkpoint_every=0",
+            "--set",
+            "mappo.n_envs=4",
+            "--set",
+            "mappo.rollout_len=50",
+            "--set",
+            "mappo.epochs=2",
+            "--set",
+            "mappo.hidden=16",
+            "--set",
+            "mappo.warmup_steps=0",
+            "--quiet",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    let run = |v: Vec<String>| ok(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    let src = d.join("src_seed1");
+    run(base(&src, "1000"));
+    let src_s = src.to_str().unwrap().to_string();
+    let greedy = |dir: &Path| -> String {
+        let line = ok(&["eval", dir.to_str().unwrap(), "--episodes", "4"]);
+        line.split_once("): ").unwrap().1.trim().to_string()
+    };
+    let frozen = |out: &Path, init: bool| -> Vec<String> {
+        let mut v = base(out, "200");
+        v.extend(
+            ["mappo.lr=1e-12", "language.lr=1e-12"]
+                .iter()
+                .flat_map(|s| ["--set".to_string(), s.to_string()]),
+        );
+        if init {
+            v.extend(["--set".into(), format!("run.init_from={src_s}")]);
+        }
+        v
+    };
+    let tuned = d.join("tuned");
+    run(frozen(&tuned, true));
+    let fresh = d.join("fresh");
+    run(frozen(&fresh, false));
+    let (a, b, c) = (greedy(&src), greedy(&tuned), greedy(&fresh));
+    assert_eq!(a, b, "the fine-tuned run must act as its source");
+    assert_ne!(
+        a, c,
+        "a fresh run should act otherwise (else this test shows nothing)"
+    );
+    let info: serde_json::Value = serde_json::from_str(&read(&tuned.join("run.json"))).unwrap();
+    assert_eq!(info["config"]["run"]["init_from"], src_s.as_str());
+    // the thesis' transfer: the 9×9 agents go on training on 15×15
+    let big = d.join("big");
+    let mut v = base(&big, "200");
+    v.extend([
+        "--set".into(),
+        "env.preset=thesis-15x15".into(),
+        "--set".into(),
+        format!("run.init_from={src_s}"),
+    ]);
+    run(v);
+    // errors name the key; nothing is left behind
+    let missing = d.join("nowhere");
+    let mut v = base(&d.join("e1"), "200");
+    v.extend([
+        "--set".into(),
+        format!("run.init_from={}", missing.display()),
+    ]);
+    let e = fails(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    assert!(e.contains("run.init_from") && e.contains("nowhere"), "{e}");
+    let mut v = base(&d.join("e2"), "200");
+    v.extend([
+        "--set".into(),
+        "algo.comm=no-comm".into(),
+        "--set".into(),
+        format!("run.init_from={src_s}"),
+    ]);
+    let e = fails(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    assert!(e.contains("run.init_from") && e.contains("tensor"), "{e}");
+    assert!(!d.join("e1").exists() && !d.join("e2").exists());
+    // an experiment starts each seed from that seed's source run (`{seed}`)
+    let exp = d.join("ft.toml");
+    let from = d.join("src_seed{seed}");
+    std::fs::write(
+        &exp,
+        format!(
+            r#"[experiment]
+name = "ft"
+figure = "Fig. 5.6"
+base = "{cfg}"
+settings = ["predator_prey/thesis-15x15"]
+seeds = 1
+
+[budget.quick]
+"run.frames" = 200
+"run.eval_every" = 200
+"run.eval_episodes" = 1
+"mappo.n_envs" = 4
+"mappo.rollout_len" = 50
+"mappo.epochs" = 1
+"mappo.hidden" = 16
+
+[[algorithm]]
+name = "language"
+[algorithm.set]
+"run.init_from" = "{}"
+"#,
+            from.display()
+        ),
+    )
+    .unwrap();
+    let out = d.join("ft_out");
+    ok(&[
+        "experiment",
+        exp.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let job = out.join("runs/language/predator_prey_thesis-15x15/seed1/run.json");
+    let info: serde_json::Value = serde_json::from_str(&read(&job)).unwrap();
+    assert_eq!(info["config"]["run"]["init_from"], src_s.as_str());
+}
+
 /// `--summary-only` on a folder that holds no experiment names it instead of failing on a file.
 #[test]
 fn summary_only_without_runs_names_the_folder() {

@@ -144,6 +144,16 @@ pub struct RunConfig {
     /// both agents on orange landmarks), `positive_return`, `terminated`, `reward_at_least:X`
     /// (some step's team reward ≥ X) or `none`.
     pub success: String,
+    /// A run folder whose trained networks start this run (empty: fresh networks, the
+    /// default). Fine-tuning, as the thesis' transfer of 9×9 Predator-Prey agents to 15×15
+    /// (§5.5.2, Fig. 5.6–5.7): every network parameter (agents, mixer and target networks;
+    /// MAPPO's actors, critics, communication and language modules, and its value-normaliser
+    /// statistics) is copied from that run's last checkpoint; optimisers, replay, intrinsic
+    /// modules, frame counts and the ε / ε-oracle schedules start afresh. The source must
+    /// use the same learner, communication variant, network sizes and observation and action
+    /// sizes (a mismatch names the first differing tensor). A relative path is taken from the
+    /// current directory.
+    pub init_from: String,
 }
 
 impl Default for RunConfig {
@@ -155,6 +165,7 @@ impl Default for RunConfig {
             eval_episodes: 10,
             checkpoint_every: 500_000,
             success: "auto".into(),
+            init_from: String::new(),
         }
     }
 }

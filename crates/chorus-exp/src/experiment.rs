@@ -70,13 +70,18 @@ fn default_seeds() -> usize {
 pub struct AlgorithmSpec {
     /// Display name (`qmix`, `qmix+jim`, …).
     pub name: String,
-    /// `key.path = value` overrides on top of the base config.
+    /// `key.path = value` overrides on top of the base config; `{seed}` and `{budget}` in a
+    /// value become the job's seed and the budget's name.
     #[serde(default)]
     pub set: toml::Table,
     /// Overrides for this algorithm in one setting only (e.g. LIM's β on placement), applied
     /// last: `[algorithm.per_setting."coordinated_placement/thesis"]`.
     #[serde(default)]
     pub per_setting: BTreeMap<String, toml::Table>,
+    /// Overrides for this algorithm under one budget only (e.g. a Frozen-K's K scaled to the
+    /// quick budget), applied after `per_setting`: `[algorithm.per_budget.quick]`.
+    #[serde(default)]
+    pub per_budget: BTreeMap<String, toml::Table>,
 }
 
 /// A whole experiment file.
@@ -250,7 +255,17 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
                 if let Some(t) = a.per_setting.get(setting) {
                     sets.extend(to_sets(t));
                 }
+                if let Some(t) = a.per_budget.get(&o.budget) {
+                    sets.extend(to_sets(t));
+                }
                 sets.push(format!("run.seed={seed}"));
+                // `{seed}` and `{budget}` in a value (e.g. `run.init_from` of a fine-tuning
+                // experiment, which starts each seed from the same seed's earlier run)
+                for x in &mut sets {
+                    *x = x
+                        .replace("{seed}", &seed.to_string())
+                        .replace("{budget}", &o.budget);
+                }
                 // resolve each job's config now, so a bad one fails before any run starts
                 Config::load(&base, &sets)
                     .with_context(|| format!("algorithm `{}`, setting `{setting}`", a.name))?;

@@ -54,7 +54,8 @@ struct CheckpointIn {
     trainer: AnyState,
 }
 
-/// 2: the trainer state is tagged by learner family (MAPPO added).
+/// 2: the trainer state is tagged by learner family (MAPPO added); 3: the language dataset and
+/// per-agent returns; 4: MAPPO's intrinsic modules and each copy's episodic state.
 const CHECKPOINT_VERSION: u32 = 4;
 
 /// What `run.json` records.
@@ -236,9 +237,36 @@ pub fn load_trainer(dir: &Path) -> Result<(RunInfo, AnyTrainer)> {
     Ok((info, trainer))
 }
 
+/// `run.init_from`: the networks of the run in `src` start `trainer`.
+fn init_from(trainer: &mut AnyTrainer, src: &Path) -> Result<()> {
+    let ctx = || format!("run.init_from = {:?}", src.display().to_string());
+    if !src.join("run.json").exists() {
+        return Err(anyhow::anyhow!(
+            "{} holds no run (no run.json)",
+            src.display()
+        ))
+        .with_context(ctx);
+    }
+    let (_, from) = load_trainer(src).with_context(ctx)?;
+    trainer.init_from(&from).with_context(ctx)?;
+    tracing::info!(from = %src.display(), "networks initialised from a trained run");
+    Ok(())
+}
+
 fn read_checkpoint(dir: &Path) -> Result<CheckpointIn> {
     let p = dir.join("checkpoint.bin");
     let bytes = fs::read(&p).with_context(|| format!("reading checkpoint {}", p.display()))?;
+    // the version leads (`Meta.version`, a little-endian u32), so an older layout is named as
+    // such instead of failing somewhere inside the trainer state
+    if let Some(v) = bytes.get(..4) {
+        let v = u32::from_le_bytes([v[0], v[1], v[2], v[3]]);
+        if v != CHECKPOINT_VERSION {
+            bail!(
+                "{}: checkpoint version {v} (this build reads {CHECKPOINT_VERSION}; the run was written by another Chorus version)",
+                p.display()
+            );
+        }
+    }
     let ck: CheckpointIn = bincode::deserialize(&bytes)
         .with_context(|| format!("{} is not a Chorus checkpoint", p.display()))?;
     if ck.meta.version != CHECKPOINT_VERSION {
@@ -288,6 +316,11 @@ pub fn train(
     // nothing behind.
     let mut eval_env = make_env(&cfg)?;
     let mut trainer = crate::trainer::build(&cfg)?;
+    let from_checkpoint = resume && dir.join("checkpoint.bin").exists();
+    if !from_checkpoint && !cfg.run.init_from.is_empty() {
+        // a new run, or one killed before its first checkpoint (which starts from scratch)
+        init_from(&mut trainer, Path::new(&cfg.run.init_from))?;
+    }
     let info = match info {
         Some(info) => {
             fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -304,37 +337,36 @@ pub fn train(
     let lang = matches!(trainer, AnyTrainer::On(_)) && cfg.algo.comm.has_language();
     let eval_header = if lang { EVAL_HEADER_LANG } else { EVAL_HEADER };
     let on_policy = matches!(trainer, AnyTrainer::On(_));
-    let (mut episodes_csv, mut eval_csv, mut meta) =
-        if resume && dir.join("checkpoint.bin").exists() {
-            let ck = read_checkpoint(dir)?;
-            trainer.restore(ck.trainer)?;
-            let m = ck.meta;
-            (
-                Csv::open(
-                    &dir.join("episodes.csv"),
-                    EPISODES_HEADER,
-                    Some(m.episodes_csv_len),
-                )?,
-                Csv::open(&dir.join("eval.csv"), eval_header, Some(m.eval_csv_len))?,
-                m,
-            )
-        } else {
-            // a new run, or one killed before its first checkpoint: start from scratch
-            let meta = Meta {
-                version: CHECKPOINT_VERSION,
-                episodes_csv_len: 0,
-                eval_csv_len: 0,
-                updates_csv_len: 0,
-                next_eval: cfg.run.eval_every,
-                next_checkpoint: ckpt_every,
-                evals_done: 0,
-            };
-            (
-                Csv::open(&dir.join("episodes.csv"), EPISODES_HEADER, None)?,
-                Csv::open(&dir.join("eval.csv"), eval_header, None)?,
-                meta,
-            )
+    let (mut episodes_csv, mut eval_csv, mut meta) = if from_checkpoint {
+        let ck = read_checkpoint(dir)?;
+        trainer.restore(ck.trainer)?;
+        let m = ck.meta;
+        (
+            Csv::open(
+                &dir.join("episodes.csv"),
+                EPISODES_HEADER,
+                Some(m.episodes_csv_len),
+            )?,
+            Csv::open(&dir.join("eval.csv"), eval_header, Some(m.eval_csv_len))?,
+            m,
+        )
+    } else {
+        // a new run, or one killed before its first checkpoint: start from scratch
+        let meta = Meta {
+            version: CHECKPOINT_VERSION,
+            episodes_csv_len: 0,
+            eval_csv_len: 0,
+            updates_csv_len: 0,
+            next_eval: cfg.run.eval_every,
+            next_checkpoint: ckpt_every,
+            evals_done: 0,
         };
+        (
+            Csv::open(&dir.join("episodes.csv"), EPISODES_HEADER, None)?,
+            Csv::open(&dir.join("eval.csv"), eval_header, None)?,
+            meta,
+        )
+    };
     tracing::info!(
         dir = %dir.display(),
         algorithm = %info.algorithm,

@@ -133,6 +133,28 @@ impl AnyTrainer {
         }
     }
 
+    /// Copies every network parameter of `src` (a trained run of the same learner family and
+    /// sizes) into this trainer, matched by tensor name and shape (see `run.init_from`).
+    pub fn init_from(&mut self, src: &AnyTrainer) -> Result<()> {
+        match (self, src) {
+            (AnyTrainer::Off(d), AnyTrainer::Off(s)) => {
+                copy_params(&mut d.learner.params, &s.learner.params)?;
+                copy_params(&mut d.learner.target, &s.learner.target)?;
+            }
+            (AnyTrainer::On(d), AnyTrainer::On(s)) => {
+                copy_params(&mut d.learner.params, &s.learner.params)?;
+                if d.learner.value_norms().len() != s.learner.value_norms().len() {
+                    anyhow::bail!("the source run has another number of agents");
+                }
+                d.learner.set_value_norms(s.learner.value_norms());
+            }
+            _ => anyhow::bail!(
+                "the source run is of the other learner family (value-based vs MAPPO)"
+            ),
+        }
+        Ok(())
+    }
+
     /// The learner's parameters (for `model.safetensors`).
     pub fn params(&self) -> &Params {
         match self {
@@ -196,4 +218,39 @@ impl AnyTrainer {
 /// Builds a run's trainer from its `run.json` config (for `eval` and `render`).
 pub fn build(cfg: &Config) -> Result<AnyTrainer> {
     AnyTrainer::new(cfg).context("building the learner")
+}
+
+/// `dst ← src` tensor by tensor, matched by name; every tensor of `dst` must exist in `src`
+/// with the same shape, and `src` must have no other tensors.
+fn copy_params(dst: &mut Params, src: &Params) -> Result<()> {
+    if dst.infos().len() != src.infos().len() {
+        let missing = src
+            .infos()
+            .iter()
+            .find(|i| dst.find(&i.name).is_none())
+            .or_else(|| dst.infos().iter().find(|i| src.find(&i.name).is_none()))
+            .map_or_else(String::new, |i| format!(" (e.g. `{}`)", i.name));
+        anyhow::bail!(
+            "the source run has {} parameter tensors, this config {}{missing}",
+            src.infos().len(),
+            dst.infos().len()
+        );
+    }
+    let infos = dst.infos().to_vec();
+    for i in infos {
+        let Some(j) = src.find(&i.name) else {
+            anyhow::bail!("the source run has no tensor `{}`", i.name);
+        };
+        let sj = src.info(j);
+        if sj.shape != i.shape {
+            anyhow::bail!(
+                "tensor `{}` is {:?} in the source run, {:?} in this config",
+                i.name,
+                sj.shape,
+                i.shape
+            );
+        }
+        dst.data[i.offset..i.offset + i.len].copy_from_slice(src.get(j));
+    }
+    Ok(())
 }

@@ -835,6 +835,16 @@ impl Mappo {
         &self.layout
     }
 
+    /// Each agent's value normaliser (its running return statistics).
+    pub fn value_norms(&self) -> &[ValueNorm] {
+        &self.value_norm
+    }
+
+    /// Replaces the value normalisers (fine-tuning from a trained run; same agent count).
+    pub fn set_value_norms(&mut self, v: &[ValueNorm]) {
+        self.value_norm.clone_from_slice(v);
+    }
+
     /// Updates done.
     pub fn updates(&self) -> u64 {
         self.updates
