@@ -42,6 +42,57 @@ pub struct EvalArgs {
     pub seed: u64,
 }
 
+/// `chorus team`.
+#[derive(Args, Debug)]
+pub struct TeamArgs {
+    /// Run folders of one MAPPO variant and task (the thesis: the four best runs).
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
+    /// Team compositions, one letter per agent, each letter a different run
+    /// (the thesis' Table 5.2: AAAA,AAAB,AABB,AABC,ABCD).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub composition: Vec<String>,
+    /// Random teams per composition (the thesis: 1000).
+    #[arg(long, default_value_t = 100)]
+    pub teams: usize,
+    /// Greedy episodes per team (the thesis: 250).
+    #[arg(long, default_value_t = 100)]
+    pub episodes: usize,
+    /// Seed of the team draws; team t's episodes start from seeds SEED + t·EPISODES + j.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Also write the report (every team's score) as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// `chorus team RUN…`.
+pub fn team(a: &TeamArgs) -> Result<()> {
+    let o = chorus_exp::team::TeamOptions {
+        compositions: a.composition.clone(),
+        teams: a.teams,
+        episodes: a.episodes,
+        seed: a.seed,
+    };
+    let r = chorus_exp::team::team_eval(&a.runs, &o)?;
+    out!(
+        "{} on {}: {} runs, {} teams × {} greedy episodes per composition",
+        r.algorithm,
+        r.setting,
+        r.runs.len(),
+        r.teams,
+        r.episodes
+    );
+    for c in &r.compositions {
+        out!("{} {:.3} ± {:.3}", c.composition, c.mean, c.std);
+    }
+    if let Some(p) = &a.json {
+        let text = serde_json::to_string_pretty(&r)?;
+        std::fs::write(p, text).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
 /// `chorus render`.
 #[derive(Args, Debug)]
 pub struct RenderRunArgs {

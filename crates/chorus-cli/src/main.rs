@@ -52,6 +52,9 @@ enum Command {
     /// Runs a named experiment (configs/NAME.toml): every algorithm, setting and seed, then
     /// summary.json, summary.md and plots.
     Experiment(learn_cmd::ExperimentArgs),
+    /// Zero-shot teaming (thesis §5.5.3, Table 5.2): teams mixing the agents of several MAPPO
+    /// runs of one variant, evaluated on greedy episodes.
+    Team(learn_cmd::TeamArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -221,6 +224,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Demo(a) => demo(&a),
         Command::Train(a) => learn_cmd::train(&a),
         Command::Eval(a) => learn_cmd::eval(&a),
+        Command::Team(a) => learn_cmd::team(&a),
         Command::Render(a) => learn_cmd::render(&a),
         Command::Experiment(a) => learn_cmd::experiment(&a),
         Command::Bench(BenchCommand::Nn(a)) => {

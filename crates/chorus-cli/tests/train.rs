@@ -776,6 +776,140 @@ name = "language"
     assert_eq!(info["config"]["run"]["init_from"], src_s.as_str());
 }
 
+/// Zero-shot teaming (`chorus team`, thesis Table 5.2): a team of one run's own agents plays the
+/// greedy episodes `chorus eval` plays (same seeds, same return); a team mixing a run with a copy
+/// of itself plays as the run alone (every slot's messages, tokens or contexts, come from the
+/// model that owns the slot); mixed teams of different runs are scored per composition; bad
+/// compositions and mixed variants are errors.
+#[test]
+fn zero_shot_teams_mix_runs() {
+    let d = scratch("team");
+    let cfg = repo_config("predator_prey.toml");
+    let train = |out: &Path, sets: &[&str]| {
+        let mut v: Vec<String> = [
+            "train",
+            &cfg,
+            "--out",
+            out.to_str().unwrap(),
+            "--set",
+            "env.preset=magym-5x5",
+            "--set",
+            "run.frames=800",
+            "--set",
+            "run.eval_every=100000",
+            "--set",
+            "run.eval_episodes=1",
+            "--set",
+            "mappo.n_envs=4",
+            "--set",
+            "mappo.rollout_len=50",
+            "--set",
+            "mappo.epochs=2",
+            "--set",
+            "mappo.hidden=16",
+            "--set",
+            "mappo.warmup_steps=0",
+            "--quiet",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        for s in sets {
+            v.extend(["--set".to_string(), s.to_string()]);
+        }
+        ok(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    };
+    let (a, b, c) = (d.join("a"), d.join("b"), d.join("c"));
+    train(&a, &[]);
+    train(&b, &["run.seed=2"]);
+    train(&c, &["algo.comm=no-comm"]);
+    let (e1, e2) = (d.join("e1"), d.join("e2"));
+    train(
+        &e1,
+        &["algo.comm=emergent-continuous", "mappo.context_dim=2"],
+    );
+    let copy = |from: &Path, to: &Path| {
+        std::fs::create_dir_all(to).unwrap();
+        for f in ["run.json", "checkpoint.bin"] {
+            std::fs::copy(from.join(f), to.join(f)).unwrap();
+        }
+    };
+    let a2 = d.join("a2");
+    copy(&a, &a2);
+    copy(&e1, &e2);
+    let p = |x: &Path| x.to_str().unwrap().to_string();
+    let team = |runs: &[&Path], comp: &str, teams: &str, eps: &str| -> String {
+        let mut v = vec!["team".to_string()];
+        v.extend(runs.iter().map(|r| p(r)));
+        v.extend(
+            ["--composition", comp, "--teams", teams, "--episodes", eps]
+                .iter()
+                .map(|s| s.to_string()),
+        );
+        ok(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>())
+    };
+    let row = |out: &str, comp: &str| -> String {
+        out.lines()
+            .find_map(|l| l.strip_prefix(&format!("{comp} ")))
+            .unwrap_or_else(|| panic!("no row {comp} in {out}"))
+            .to_string()
+    };
+    // one run's own team = `chorus eval` with the same seeds
+    let own = row(&team(&[&a], "AA", "1", "4"), "AA");
+    let ev = ok(&["eval", &p(&a), "--episodes", "4"]);
+    let ev_mean = ev
+        .split("return ")
+        .nth(1)
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap();
+    assert_eq!(own.split(' ').next().unwrap(), ev_mean, "{own} vs {ev}");
+    // a run mixed with a copy of itself plays as itself (Language tokens, E-C contexts)
+    assert_eq!(
+        row(&team(&[&a, &a2], "AB", "3", "4"), "AB"),
+        row(&team(&[&a], "AA", "3", "4"), "AA")
+    );
+    assert_eq!(
+        row(&team(&[&e1, &e2], "AB", "3", "4"), "AB"),
+        row(&team(&[&e1], "AA", "3", "4"), "AA")
+    );
+    // mixed teams of different runs, every team's score in the JSON report
+    let json = d.join("team.json");
+    let out = ok(&[
+        "team",
+        &p(&a),
+        &p(&b),
+        "--composition",
+        "AA,AB",
+        "--teams",
+        "3",
+        "--episodes",
+        "3",
+        "--json",
+        &p(&json),
+    ]);
+    assert!(
+        out.starts_with("language on predator_prey/magym-5x5"),
+        "{out}"
+    );
+    let r: serde_json::Value = serde_json::from_str(&read(&json)).unwrap();
+    assert_eq!(r["compositions"].as_array().unwrap().len(), 2);
+    assert_eq!(r["compositions"][1]["scores"].as_array().unwrap().len(), 3);
+    // errors
+    for (runs, comp, want) in [
+        (vec![&a], "AAA", "one letter per agent"),
+        (vec![&a], "AB", "different runs"),
+        (vec![&a, &c], "AB", "one variant"),
+    ] {
+        let mut v = vec!["team".to_string()];
+        v.extend(runs.iter().map(|r| p(r)));
+        v.extend(["--composition".to_string(), comp.to_string()]);
+        let e = fails(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+        assert!(e.contains(want), "{comp}: {e}");
+    }
+}
+
 /// `--summary-only` on a folder that holds no experiment names it instead of failing on a file.
 #[test]
 fn summary_only_without_runs_names_the_folder() {

@@ -6,4 +6,5 @@ pub mod experiment;
 pub mod plot;
 pub mod run;
 pub mod stats;
+pub mod team;
 pub mod trainer;

@@ -442,6 +442,8 @@ impl OnPolicyTrainer {
                     logp: &mut self.logp,
                     values: &mut self.values,
                     sent: comm.token_messages().then_some(&mut self.sent[..]),
+                    contexts: None,
+                    heard: None,
                 },
             );
             let k = t * e * n;
@@ -638,6 +640,8 @@ impl OnPolicyTrainer {
                 logp: lp,
                 values: v,
                 sent: comm.token_messages().then_some(&mut own[..]),
+                contexts: None,
+                heard: None,
             },
         );
         if let Some(s) = sent {

@@ -994,7 +994,16 @@ impl Mappo {
         }
         // the message every agent receives, [E, ·]
         let msg = match comm {
-            Comm::EmergentContinuous => Some(t.concat(&ctx)),
+            Comm::EmergentContinuous => {
+                let own = t.concat(&ctx);
+                if let Some(c) = out.contexts {
+                    c.copy_from_slice(t.value(own));
+                }
+                match out.heard {
+                    Some(Heard::Contexts(x)) => Some(t.input(x, t.shape(own).dims())),
+                    _ => Some(own),
+                }
+            }
             Comm::Observations => {
                 Self::critic_input(&self.layout, None, obs, e, &mut self.x_joint);
                 Some(t.input(&self.x_joint, &[e, self.x_joint.len() / e]))
@@ -1048,6 +1057,9 @@ impl Mappo {
                 }
                 if let Some(s) = out.sent {
                     s.copy_from_slice(&self.msgs);
+                }
+                if let Some(Heard::Tokens(x)) = out.heard {
+                    self.msgs.copy_from_slice(x);
                 }
                 let width = broadcast_batch(&self.msgs, n, l, &mut self.tokens, &mut self.lengths);
                 Some(lm.encode_ids(t, p, &self.tokens, &self.lengths, width))
@@ -1779,6 +1791,22 @@ pub struct ActOut<'a> {
     pub values: &'a mut [f32],
     /// Messages sent.
     pub sent: Option<&'a mut [u32]>,
+    /// The broadcast contexts of Emergent-Continuous (`[E, N·C]`), written when given.
+    pub contexts: Option<&'a mut [f32]>,
+    /// What the agents hear instead of their own team's messages (zero-shot teaming, where
+    /// each agent's messages come from another run's model): token variants' messages
+    /// `[E, N, msg_len]` (every agent's slot), or Emergent-Continuous' contexts `[E, N·C]`.
+    /// `None` in training and ordinary evaluation.
+    pub heard: Option<Heard<'a>>,
+}
+
+/// Messages injected into [`Mappo::act`] (see [`ActOut::heard`]).
+#[derive(Clone, Copy, Debug)]
+pub enum Heard<'a> {
+    /// Token messages `[E, N, msg_len]`.
+    Tokens(&'a [u32]),
+    /// Emergent-Continuous contexts `[E, N·C]`.
+    Contexts(&'a [f32]),
 }
 
 /// The first and last tensor of an LN-MLP block (registered consecutively).
