@@ -93,6 +93,57 @@ pub fn team(a: &TeamArgs) -> Result<()> {
     Ok(())
 }
 
+/// `chorus interact`.
+#[derive(Args, Debug)]
+pub struct InteractArgs {
+    /// Run folder of language agents on Predator-Prey (the thesis: 2 agents on 15×15).
+    pub dir: PathBuf,
+    /// The message, in the task's words (e.g. "Prey North West").
+    #[arg(long)]
+    pub message: String,
+    /// Steps after the message (the thesis: 5).
+    #[arg(long, default_value_t = 5)]
+    pub steps: usize,
+    /// Episodes per condition.
+    #[arg(long, default_value_t = 1000)]
+    pub episodes: usize,
+    /// Seed of the episodes and of the sampled actions.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Also write the report as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// `chorus interact DIR --message …`.
+pub fn interact(a: &InteractArgs) -> Result<()> {
+    let o = chorus_exp::interact::InteractOptions {
+        message: a.message.clone(),
+        steps: a.steps,
+        episodes: a.episodes,
+        seed: a.seed,
+    };
+    let r = chorus_exp::interact::interact(&a.dir, &o)?;
+    out!(
+        "{} on {}: message \"{}\", {} episodes × {} steps per condition; mean action probabilities",
+        r.algorithm,
+        r.setting,
+        r.message,
+        a.episodes,
+        a.steps
+    );
+    out!("{:<10} {}", "condition", r.actions.join(" "));
+    for c in &r.conditions {
+        let f: Vec<String> = c.probabilities.iter().map(|x| format!("{x:.4}")).collect();
+        out!("{:<10} {}", c.condition, f.join(" "));
+    }
+    if let Some(p) = &a.json {
+        let text = serde_json::to_string_pretty(&r)?;
+        std::fs::write(p, text).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
 /// `chorus render`.
 #[derive(Args, Debug)]
 pub struct RenderRunArgs {

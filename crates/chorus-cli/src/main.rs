@@ -55,6 +55,9 @@ enum Command {
     /// Zero-shot teaming (thesis §5.5.3, Table 5.2): teams mixing the agents of several MAPPO
     /// runs of one variant, evaluated on greedy episodes.
     Team(learn_cmd::TeamArgs),
+    /// Interaction (thesis §5.5.4, Fig. 5.8): a human message sent to a trained team of
+    /// language agents in an empty Predator-Prey map, and the actions they take.
+    Interact(learn_cmd::InteractArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -225,6 +228,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Train(a) => learn_cmd::train(&a),
         Command::Eval(a) => learn_cmd::eval(&a),
         Command::Team(a) => learn_cmd::team(&a),
+        Command::Interact(a) => learn_cmd::interact(&a),
         Command::Render(a) => learn_cmd::render(&a),
         Command::Experiment(a) => learn_cmd::experiment(&a),
         Command::Bench(BenchCommand::Nn(a)) => {

@@ -910,6 +910,90 @@ fn zero_shot_teams_mix_runs() {
     }
 }
 
+/// Interaction (`chorus interact`, thesis Fig. 5.8): the three conditions give action
+/// probabilities and frequencies that sum to 1; the message changes the probabilities (constant ≠ none, and one-step equals
+/// constant on its first step only, so it differs from both); the same seed gives the same
+/// output; an unknown word and a run without a word channel are errors.
+#[test]
+fn interaction_messages_steer_the_agents() {
+    let d = scratch("interact");
+    let cfg = repo_config("predator_prey.toml");
+    let train = |out: &Path, comm: &str| {
+        let v: Vec<String> = [
+            "train",
+            &cfg,
+            "--out",
+            out.to_str().unwrap(),
+            "--set",
+            "env.preset=thesis-15x15-2a",
+            "--set",
+            "run.frames=800",
+            "--set",
+            "run.eval_every=100000",
+            "--set",
+            "run.eval_episodes=1",
+            "--set",
+            "mappo.n_envs=4",
+            "--set",
+            "mappo.rollout_len=50",
+            "--set",
+            "mappo.epochs=2",
+            "--set",
+            "mappo.hidden=16",
+            "--set",
+            &format!("algo.comm={comm}"),
+            "--quiet",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        ok(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    };
+    let (a, c) = (d.join("lang"), d.join("none"));
+    train(&a, "language");
+    train(&c, "no-comm");
+    let json = d.join("i.json");
+    let args = [
+        "interact",
+        a.to_str().unwrap(),
+        "--message",
+        "prey north west",
+        "--episodes",
+        "200",
+        "--json",
+        json.to_str().unwrap(),
+    ];
+    let out = ok(&args);
+    assert!(out.contains("message \"Prey North West\""), "{out}");
+    assert_eq!(out, ok(&args), "same seed, same output");
+    let r: serde_json::Value = serde_json::from_str(&read(&json)).unwrap();
+    let freq = |k: usize| -> Vec<f64> {
+        r["conditions"][k]["probabilities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let (none, constant, one) = (freq(0), freq(1), freq(2));
+    for f in [&none, &constant, &one] {
+        assert_eq!(f.len(), 5);
+        assert!((f.iter().sum::<f64>() - 1.0).abs() < 1e-5, "{f:?}");
+    }
+    for k in 0..3 {
+        let f = r["conditions"][k]["frequencies"].as_array().unwrap();
+        let s: f64 = f.iter().map(|x| x.as_f64().unwrap()).sum();
+        assert!((s - 1.0).abs() < 1e-9, "{f:?}");
+    }
+    assert_ne!(none, constant);
+    assert_ne!(one, constant);
+    assert_ne!(one, none);
+    let e = fails(&["interact", a.to_str().unwrap(), "--message", "prey dragon"]);
+    assert!(e.contains("dragon"), "{e}");
+    let e = fails(&["interact", c.to_str().unwrap(), "--message", "prey north"]);
+    assert!(e.contains("no word messages"), "{e}");
+}
+
 /// `--summary-only` on a folder that holds no experiment names it instead of failing on a file.
 #[test]
 fn summary_only_without_runs_names_the_folder() {

@@ -3,6 +3,7 @@
 
 pub mod config;
 pub mod experiment;
+pub mod interact;
 pub mod plot;
 pub mod run;
 pub mod stats;

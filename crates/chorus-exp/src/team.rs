@@ -259,6 +259,7 @@ fn play_team(
                         values: &mut values,
                         sent: (l > 0).then_some(&mut sent[..]),
                         contexts: (comm == Comm::EmergentContinuous).then_some(&mut ctx[..]),
+                        policy: None,
                         heard: None,
                     },
                 );
@@ -295,6 +296,7 @@ fn play_team(
                     values: &mut values,
                     sent: None,
                     contexts: None,
+                    policy: None,
                     heard,
                 },
             );

@@ -443,6 +443,7 @@ impl OnPolicyTrainer {
                     values: &mut self.values,
                     sent: comm.token_messages().then_some(&mut self.sent[..]),
                     contexts: None,
+                    policy: None,
                     heard: None,
                 },
             );
@@ -641,6 +642,7 @@ impl OnPolicyTrainer {
                 values: v,
                 sent: comm.token_messages().then_some(&mut own[..]),
                 contexts: None,
+                policy: None,
                 heard: None,
             },
         );

@@ -956,7 +956,7 @@ impl Mappo {
         rng: &mut Rng,
         oracle: &[u32],
         eps: f64,
-        out: ActOut<'_>,
+        mut out: ActOut<'_>,
     ) {
         let (n, h) = (self.layout.n_agents, self.cfg.hidden);
         let share = self.cfg.share_params;
@@ -1098,6 +1098,12 @@ impl Mappo {
                 };
                 out.actions[r * n + i] = a as u32;
                 out.logp[r * n + i] = row[a];
+                if let Some(pol) = out.policy.as_deref_mut() {
+                    let k = (r * n + i) * a_n;
+                    for (q, &lp) in pol[k..k + a_n].iter_mut().zip(row) {
+                        *q = lp.exp();
+                    }
+                }
                 out.values[r * n + i] = vv[r];
             }
         }
@@ -1793,6 +1799,9 @@ pub struct ActOut<'a> {
     pub sent: Option<&'a mut [u32]>,
     /// The broadcast contexts of Emergent-Continuous (`[E, N·C]`), written when given.
     pub contexts: Option<&'a mut [f32]>,
+    /// Every action's probability, `[E, N, A]` (all agents with `A` actions), written when
+    /// given.
+    pub policy: Option<&'a mut [f32]>,
     /// What the agents hear instead of their own team's messages (zero-shot teaming, where
     /// each agent's messages come from another run's model): token variants' messages
     /// `[E, N, msg_len]` (every agent's slot), or Emergent-Continuous' contexts `[E, N·C]`.
