@@ -634,6 +634,46 @@ fn mappo_with_jim_resumes_to_the_same_csvs() {
     }
 }
 
+/// `chorus train configs/predator_prey.toml` with tiny MAPPO settings (4 rollouts of 50 steps,
+/// 2 epochs, hidden 16, no warm-up, one final checkpoint) on `preset` into `out`, then `sets`.
+fn tiny_pp(out: &Path, preset: &str, frames: u64, sets: &[&str]) -> Vec<String> {
+    let mut v: Vec<String> = vec![
+        "train".into(),
+        repo_config("predator_prey.toml"),
+        "--out".into(),
+        out.to_str().unwrap().into(),
+        "--quiet".into(),
+    ];
+    let f = format!("run.frames={frames}");
+    let p = format!("env.preset={preset}");
+    for s in [
+        p.as_str(),
+        f.as_str(),
+        "run.eval_every=100000",
+        "run.eval_episodes=1",
+        "run.checkpoint_every=0",
+        "mappo.n_envs=4",
+        "mappo.rollout_len=50",
+        "mappo.epochs=2",
+        "mappo.hidden=16",
+        "mappo.warmup_steps=0",
+    ]
+    .into_iter()
+    .chain(sets.iter().copied())
+    {
+        v.extend(["--set".to_string(), s.to_string()]);
+    }
+    v
+}
+
+fn ok_v(v: &[String]) -> String {
+    ok(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>())
+}
+
+fn fails_v(v: &[String]) -> String {
+    fails(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>())
+}
+
 /// `run.init_from` (the thesis' 9×9 → 15×15 transfer, §5.5.2): a new run starts from a trained
 /// run's networks. With learning rates of 1e-12 one update changes nothing visible, so the
 /// fine-tuned run's greedy episodes equal the source's; a fresh run's do not; the 15×15
@@ -642,46 +682,17 @@ fn mappo_with_jim_resumes_to_the_same_csvs() {
 fn init_from_starts_from_a_trained_run() {
     let d = scratch("init_from");
     let cfg = repo_config("predator_prey.toml");
-    let base = |out: &Path, frames: &str| -> Vec<String> {
-        [
-            "train",
-            &cfg,
-            "--out",
-            out.to_str().unwrap(),
-            "--set",
-            &format!("run.frames={frames}"),
-            "--set",
-            "run.eval_every=100000",
-            "--set",
-            "run.eval_episodes=1",
-            "--set",
-            "run.checkpoint_every=0",
-            "--set",
-            "mappo.n_envs=4",
-            "--set",
-            "mappo.rollout_len=50",
-            "--set",
-            "mappo.epochs=2",
-            "--set",
-            "mappo.hidden=16",
-            "--set",
-            "mappo.warmup_steps=0",
-            "--quiet",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
-    };
-    let run = |v: Vec<String>| ok(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    let base = |out: &Path, frames: u64| tiny_pp(out, "thesis-9x9", frames, &[]);
+    let run = |v: Vec<String>| ok_v(&v);
     let src = d.join("src_seed1");
-    run(base(&src, "1000"));
+    run(base(&src, 1000));
     let src_s = src.to_str().unwrap().to_string();
     let greedy = |dir: &Path| -> String {
         let line = ok(&["eval", dir.to_str().unwrap(), "--episodes", "4"]);
         line.split_once("): ").unwrap().1.trim().to_string()
     };
     let frozen = |out: &Path, init: bool| -> Vec<String> {
-        let mut v = base(out, "200");
+        let mut v = base(out, 200);
         v.extend(
             ["mappo.lr=1e-12", "language.lr=1e-12"]
                 .iter()
@@ -706,7 +717,7 @@ fn init_from_starts_from_a_trained_run() {
     assert_eq!(info["config"]["run"]["init_from"], src_s.as_str());
     // the thesis' transfer: the 9×9 agents go on training on 15×15
     let big = d.join("big");
-    let mut v = base(&big, "200");
+    let mut v = base(&big, 200);
     v.extend([
         "--set".into(),
         "env.preset=thesis-15x15".into(),
@@ -716,21 +727,21 @@ fn init_from_starts_from_a_trained_run() {
     run(v);
     // errors name the key; nothing is left behind
     let missing = d.join("nowhere");
-    let mut v = base(&d.join("e1"), "200");
+    let mut v = base(&d.join("e1"), 200);
     v.extend([
         "--set".into(),
         format!("run.init_from={}", missing.display()),
     ]);
-    let e = fails(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    let e = fails_v(&v);
     assert!(e.contains("run.init_from") && e.contains("nowhere"), "{e}");
-    let mut v = base(&d.join("e2"), "200");
+    let mut v = base(&d.join("e2"), 200);
     v.extend([
         "--set".into(),
         "algo.comm=no-comm".into(),
         "--set".into(),
         format!("run.init_from={src_s}"),
     ]);
-    let e = fails(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    let e = fails_v(&v);
     assert!(e.contains("run.init_from") && e.contains("tensor"), "{e}");
     assert!(!d.join("e1").exists() && !d.join("e2").exists());
     // an experiment starts each seed from that seed's source run (`{seed}`)
@@ -784,41 +795,7 @@ name = "language"
 #[test]
 fn zero_shot_teams_mix_runs() {
     let d = scratch("team");
-    let cfg = repo_config("predator_prey.toml");
-    let train = |out: &Path, sets: &[&str]| {
-        let mut v: Vec<String> = [
-            "train",
-            &cfg,
-            "--out",
-            out.to_str().unwrap(),
-            "--set",
-            "env.preset=magym-5x5",
-            "--set",
-            "run.frames=800",
-            "--set",
-            "run.eval_every=100000",
-            "--set",
-            "run.eval_episodes=1",
-            "--set",
-            "mappo.n_envs=4",
-            "--set",
-            "mappo.rollout_len=50",
-            "--set",
-            "mappo.epochs=2",
-            "--set",
-            "mappo.hidden=16",
-            "--set",
-            "mappo.warmup_steps=0",
-            "--quiet",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        for s in sets {
-            v.extend(["--set".to_string(), s.to_string()]);
-        }
-        ok(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
-    };
+    let train = |out: &Path, sets: &[&str]| ok_v(&tiny_pp(out, "magym-5x5", 800, sets));
     let (a, b, c) = (d.join("a"), d.join("b"), d.join("c"));
     train(&a, &[]);
     train(&b, &["run.seed=2"]);
@@ -905,7 +882,7 @@ fn zero_shot_teams_mix_runs() {
         let mut v = vec!["team".to_string()];
         v.extend(runs.iter().map(|r| p(r)));
         v.extend(["--composition".to_string(), comp.to_string()]);
-        let e = fails(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+        let e = fails_v(&v);
         assert!(e.contains(want), "{comp}: {e}");
     }
 }
@@ -917,37 +894,9 @@ fn zero_shot_teams_mix_runs() {
 #[test]
 fn interaction_messages_steer_the_agents() {
     let d = scratch("interact");
-    let cfg = repo_config("predator_prey.toml");
     let train = |out: &Path, comm: &str| {
-        let v: Vec<String> = [
-            "train",
-            &cfg,
-            "--out",
-            out.to_str().unwrap(),
-            "--set",
-            "env.preset=thesis-15x15-2a",
-            "--set",
-            "run.frames=800",
-            "--set",
-            "run.eval_every=100000",
-            "--set",
-            "run.eval_episodes=1",
-            "--set",
-            "mappo.n_envs=4",
-            "--set",
-            "mappo.rollout_len=50",
-            "--set",
-            "mappo.epochs=2",
-            "--set",
-            "mappo.hidden=16",
-            "--set",
-            &format!("algo.comm={comm}"),
-            "--quiet",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        ok(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+        let c = format!("algo.comm={comm}");
+        ok_v(&tiny_pp(out, "thesis-15x15-2a", 800, &[&c]))
     };
     let (a, c) = (d.join("lang"), d.join("none"));
     train(&a, "language");

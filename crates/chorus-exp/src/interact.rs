@@ -191,13 +191,9 @@ pub fn interact(dir: &Path, o: &InteractOptions) -> Result<InteractReport> {
                 &own,
                 0.0,
                 ActOut {
-                    actions: &mut actions,
-                    logp: &mut logp,
-                    values: &mut values,
-                    sent: None,
-                    contexts: None,
                     policy: Some(&mut policy),
                     heard: Some(Heard::Tokens(&heard)),
+                    ..ActOut::new(&mut actions, &mut logp, &mut values)
                 },
             );
             for (k, &p) in policy.iter().enumerate() {

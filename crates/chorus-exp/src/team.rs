@@ -254,13 +254,9 @@ fn play_team(
                     &oracle,
                     0.0,
                     ActOut {
-                        actions: &mut actions,
-                        logp: &mut logp,
-                        values: &mut values,
                         sent: (l > 0).then_some(&mut sent[..]),
                         contexts: (comm == Comm::EmergentContinuous).then_some(&mut ctx[..]),
-                        policy: None,
-                        heard: None,
+                        ..ActOut::new(&mut actions, &mut logp, &mut values)
                     },
                 );
                 for (i, _) in slots.iter().enumerate().filter(|(_, &s)| s == k) {
@@ -291,13 +287,8 @@ fn play_team(
                 &oracle,
                 0.0,
                 ActOut {
-                    actions: &mut actions,
-                    logp: &mut logp,
-                    values: &mut values,
-                    sent: None,
-                    contexts: None,
-                    policy: None,
                     heard,
+                    ..ActOut::new(&mut actions, &mut logp, &mut values)
                 },
             );
             for (i, _) in slots.iter().enumerate().filter(|(_, &s)| s == k) {

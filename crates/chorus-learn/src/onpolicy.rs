@@ -438,13 +438,8 @@ impl OnPolicyTrainer {
                 &self.oracle,
                 self.eps,
                 ActOut {
-                    actions: &mut self.actions,
-                    logp: &mut self.logp,
-                    values: &mut self.values,
                     sent: comm.token_messages().then_some(&mut self.sent[..]),
-                    contexts: None,
-                    policy: None,
-                    heard: None,
+                    ..ActOut::new(&mut self.actions, &mut self.logp, &mut self.values)
                 },
             );
             let k = t * e * n;
@@ -637,13 +632,8 @@ impl OnPolicyTrainer {
             oracle,
             0.0,
             ActOut {
-                actions: a,
-                logp: lp,
-                values: v,
                 sent: comm.token_messages().then_some(&mut own[..]),
-                contexts: None,
-                policy: None,
-                heard: None,
+                ..ActOut::new(a, lp, v)
             },
         );
         if let Some(s) = sent {

@@ -1809,6 +1809,21 @@ pub struct ActOut<'a> {
     pub heard: Option<Heard<'a>>,
 }
 
+impl<'a> ActOut<'a> {
+    /// Actions, log-probabilities and values only (no messages out or in).
+    pub fn new(actions: &'a mut [u32], logp: &'a mut [f32], values: &'a mut [f32]) -> Self {
+        ActOut {
+            actions,
+            logp,
+            values,
+            sent: None,
+            contexts: None,
+            policy: None,
+            heard: None,
+        }
+    }
+}
+
 /// Messages injected into [`Mappo::act`] (see [`ActOut::heard`]).
 #[derive(Clone, Copy, Debug)]
 pub enum Heard<'a> {
