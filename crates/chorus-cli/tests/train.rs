@@ -404,40 +404,24 @@ fn one_thread_and_two_give_the_same_csvs() {
 #[test]
 fn mappo_run_resumes_to_the_same_csvs() {
     let d = scratch("mappo");
-    let cfg = repo_config("predator_prey.toml");
     let args = |out: &Path| -> Vec<String> {
-        [
-            "train",
-            &cfg,
-            "--out",
-            out.to_str().unwrap(),
-            "--set",
-            "env.preset=magym-5x5",
-            "--set",
-            "run.frames=2400",
-            "--set",
-            "run.eval_every=800",
-            "--set",
-            "run.eval_episodes=2",
-            "--set",
-            "run.checkpoint_every=400",
-            "--set",
-            "mappo.n_envs=8",
-            "--set",
-            "mappo.rollout_len=50",
-            "--set",
-            "mappo.epochs=2",
-            "--set",
-            "mappo.hidden=16",
-            "--set",
-            "language.dataset_size=500",
-            "--set",
-            "algo.language_stop_after=1600",
-            "--quiet",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
+        run_args(
+            "predator_prey.toml",
+            out,
+            &[
+                "env.preset=magym-5x5",
+                "run.frames=2400",
+                "run.eval_every=800",
+                "run.eval_episodes=2",
+                "run.checkpoint_every=400",
+                "mappo.n_envs=8",
+                "mappo.rollout_len=50",
+                "mappo.epochs=2",
+                "mappo.hidden=16",
+                "language.dataset_size=500",
+                "algo.language_stop_after=1600",
+            ],
+        )
     };
     let a = d.join("a");
     let aa = args(&a);
@@ -543,38 +527,24 @@ fn mappo_run_resumes_to_the_same_csvs() {
 #[test]
 fn mappo_with_jim_resumes_to_the_same_csvs() {
     let d = scratch("mappo_jim");
-    let cfg = repo_config("climbing_mappo.toml");
     let args = |out: &Path, mode: &str| -> Vec<String> {
-        [
-            "train",
-            &cfg,
-            "--out",
-            out.to_str().unwrap(),
-            "--set",
-            "env.preset=2a-c30",
-            "--set",
-            "run.frames=2400",
-            "--set",
-            "run.eval_every=800",
-            "--set",
-            "run.eval_episodes=2",
-            "--set",
-            "run.checkpoint_every=400",
-            "--set",
-            "mappo.n_envs=4",
-            "--set",
-            "mappo.rollout_len=25", // not a multiple of D = 40: checkpoints fall mid-episode
-            "--set",
-            "mappo.epochs=2",
-            "--set",
-            "mappo.hidden=16",
-            "--set",
-            &format!("algo.intrinsic_mode={mode}"),
-            "--quiet",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
+        let m = format!("algo.intrinsic_mode={mode}");
+        run_args(
+            "climbing_mappo.toml",
+            out,
+            &[
+                "env.preset=2a-c30",
+                "run.frames=2400",
+                "run.eval_every=800",
+                "run.eval_episodes=2",
+                "run.checkpoint_every=400",
+                "mappo.n_envs=4",
+                "mappo.rollout_len=25", // not a multiple of D = 40: checkpoints fall mid-episode
+                "mappo.epochs=2",
+                "mappo.hidden=16",
+                &m,
+            ],
+        )
     };
     for (mode, name) in [("joint", "mappo+jim"), ("local", "mappo+lim")] {
         let a = d.join(format!("a_{mode}"));
@@ -634,19 +604,27 @@ fn mappo_with_jim_resumes_to_the_same_csvs() {
     }
 }
 
-/// `chorus train configs/predator_prey.toml` with tiny MAPPO settings (4 rollouts of 50 steps,
-/// 2 epochs, hidden 16, no warm-up, one final checkpoint) on `preset` into `out`, then `sets`.
-fn tiny_pp(out: &Path, preset: &str, frames: u64, sets: &[&str]) -> Vec<String> {
+/// `chorus train configs/CONFIG --out OUT --quiet` with one `--set` per entry of `sets`.
+fn run_args(config: &str, out: &Path, sets: &[&str]) -> Vec<String> {
     let mut v: Vec<String> = vec![
         "train".into(),
-        repo_config("predator_prey.toml"),
+        repo_config(config),
         "--out".into(),
         out.to_str().unwrap().into(),
         "--quiet".into(),
     ];
+    for s in sets {
+        v.extend(["--set".to_string(), s.to_string()]);
+    }
+    v
+}
+
+/// `chorus train configs/predator_prey.toml` with tiny MAPPO settings (4 rollouts of 50 steps,
+/// 2 epochs, hidden 16, no warm-up, one final checkpoint) on `preset` into `out`, then `sets`.
+fn tiny_pp(out: &Path, preset: &str, frames: u64, sets: &[&str]) -> Vec<String> {
     let f = format!("run.frames={frames}");
     let p = format!("env.preset={preset}");
-    for s in [
+    let all: Vec<&str> = [
         p.as_str(),
         f.as_str(),
         "run.eval_every=100000",
@@ -660,10 +638,8 @@ fn tiny_pp(out: &Path, preset: &str, frames: u64, sets: &[&str]) -> Vec<String> 
     ]
     .into_iter()
     .chain(sets.iter().copied())
-    {
-        v.extend(["--set".to_string(), s.to_string()]);
-    }
-    v
+    .collect();
+    run_args("predator_prey.toml", out, &all)
 }
 
 fn ok_v(v: &[String]) -> String {

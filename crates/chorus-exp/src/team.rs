@@ -67,12 +67,6 @@ pub struct TeamReport {
     pub compositions: Vec<CompositionResult>,
 }
 
-/// A run loaded for teaming.
-struct Member {
-    trainer: Box<OnPolicyTrainer>,
-    hidden: Hidden,
-}
-
 /// Evaluates every composition of `o` on teams drawn from `runs` (see the module doc).
 pub fn team_eval(runs: &[PathBuf], o: &TeamOptions) -> Result<TeamReport> {
     if runs.is_empty() {
@@ -105,14 +99,10 @@ pub fn team_eval(runs: &[PathBuf], o: &TeamOptions) -> Result<TeamReport> {
                 );
             }
         }
-        let (n, h) = (t.spec().n_agents, t.learner.config().hidden);
-        members.push(Member {
-            hidden: Hidden::zeros(n, o.episodes, h),
-            trainer: t,
-        });
+        members.push(t);
         infos.push(info);
     }
-    let n = members[0].trainer.spec().n_agents;
+    let n = members[0].spec().n_agents;
     let mut results = Vec::new();
     for comp in &o.compositions {
         let letters = parse_composition(comp, n, runs.len())?;
@@ -187,13 +177,13 @@ fn draw_team(letters: &[usize], runs: usize, rng: &mut Rng) -> Vec<usize> {
 /// Greedy episodes from `seeds`, one environment each, stepped side by side, with slot `i`
 /// played by run `slots[i]`; returns each episode's team return.
 fn play_team(
-    members: &mut [Member],
+    members: &mut [Box<OnPolicyTrainer>],
     slots: &[usize],
     seeds: &[u64],
     info: &RunInfo,
 ) -> Result<Vec<f64>> {
     let e = seeds.len();
-    let spec = members[slots[0]].trainer.spec().clone();
+    let spec = members[slots[0]].spec().clone();
     let (n, stride) = (spec.n_agents, spec.obs_stride);
     let row = n * stride;
     let mut envs: Vec<Box<dyn Env>> = (0..e)
@@ -209,14 +199,14 @@ fn play_team(
         u.dedup();
         u
     };
-    for &k in &used {
-        let m = &mut members[k];
-        let h = m.trainer.learner.config().hidden;
-        m.hidden = Hidden::zeros(n, e, h);
-    }
-    let comm = members[slots[0]].trainer.learner.comm();
-    let l = members[slots[0]].trainer.msg_len();
-    let ctx_w = n * members[slots[0]].trainer.learner.config().context_dim;
+    // each used run's recurrent states, `hidden[j]` for run `used[j]`
+    let mut hidden: Vec<Hidden> = used
+        .iter()
+        .map(|&k| Hidden::zeros(n, e, members[k].learner.config().hidden))
+        .collect();
+    let first = &members[slots[0]];
+    let (comm, l) = (first.learner.comm(), first.msg_len());
+    let ctx_w = n * first.learner.config().context_dim;
     let mut oracle = vec![0u32; e * n * l];
     let mut heard_tokens = vec![0u32; e * n * l];
     let mut heard_ctx = vec![0.0f32; e * ctx_w];
@@ -236,15 +226,12 @@ fn play_team(
         && comm != Comm::Oracle
         && comm != Comm::OracleNoLanguage;
     for _step in 0..spec.max_steps.max(1) {
-        if l > 0 {
-            describe(&envs, &spec, &obs, l, &mut oracle);
-        }
+        OnPolicyTrainer::describe(&envs, &spec, &obs, l, &mut oracle);
         if mixes {
             // what each slot says, made by its own run (recurrent states untouched)
-            for &k in &used {
-                let m = &mut members[k];
-                let mut h = m.hidden.clone();
-                m.trainer.learner.act(
+            for (j, &k) in used.iter().enumerate() {
+                let mut h = hidden[j].clone();
+                members[k].learner.act(
                     &obs,
                     &cont,
                     e,
@@ -270,18 +257,17 @@ fn play_team(
                 }
             }
         }
-        for &k in &used {
-            let m = &mut members[k];
+        for (j, &k) in used.iter().enumerate() {
             let heard = match (mixes, comm) {
                 (false, _) => None,
                 (true, Comm::EmergentContinuous) => Some(Heard::Contexts(&heard_ctx)),
                 (true, _) => Some(Heard::Tokens(&heard_tokens)),
             };
-            m.trainer.learner.act(
+            members[k].learner.act(
                 &obs,
                 &cont,
                 e,
-                &mut m.hidden,
+                &mut hidden[j],
                 true,
                 &mut unused,
                 &oracle,
@@ -312,25 +298,4 @@ fn play_team(
         }
     }
     Ok(returns)
-}
-
-/// Every agent's oracle description of `obs` (`[E, N, stride]`) into `out` (`[E, N, l]`).
-fn describe(
-    envs: &[Box<dyn Env>],
-    spec: &chorus_env::EnvSpec,
-    obs: &[f32],
-    l: usize,
-    out: &mut [u32],
-) {
-    let (n, s) = (spec.n_agents, spec.obs_stride);
-    out.fill(0);
-    for (b, env) in envs.iter().enumerate() {
-        let Some(o) = env.oracle() else {
-            return;
-        };
-        for i in 0..n {
-            let row = &obs[(b * n + i) * s..(b * n + i) * s + spec.obs_dims[i]];
-            o.describe(row, &mut out[(b * n + i) * l..(b * n + i + 1) * l]);
-        }
-    }
 }

@@ -349,8 +349,8 @@ impl OnPolicyTrainer {
     }
 
     /// Writes every agent's oracle description of `obs` (`[E, N, stride]`) into `out`
-    /// (`[E, N, msg_len]`).
-    fn describe(envs: &[Box<dyn Env>], spec: &EnvSpec, obs: &[f32], l: usize, out: &mut [u32]) {
+    /// (`[E, N, msg_len]`); `envs` must have an oracle when `l > 0`.
+    pub fn describe(envs: &[Box<dyn Env>], spec: &EnvSpec, obs: &[f32], l: usize, out: &mut [u32]) {
         if l == 0 {
             return;
         }
@@ -802,19 +802,25 @@ impl OnPolicyTrainer {
         bt.obs.resize_with(n, Vec::new);
         bt.actions.resize_with(n, Vec::new);
         bt.joint.clear();
+        // JIM reads the joint observation, LIM each agent's own: lay out only what is read
+        let joint = m.is_joint();
         for (i, (o, a)) in bt.obs.iter_mut().zip(&mut bt.actions).enumerate() {
             o.clear();
             a.clear();
-            for r in 0..(t_len + 1) * e {
-                let x = (r * n + i) * s;
-                o.extend_from_slice(&self.roll.obs[x..x + dims[i]]);
+            if !joint {
+                for r in 0..(t_len + 1) * e {
+                    let x = (r * n + i) * s;
+                    o.extend_from_slice(&self.roll.obs[x..x + dims[i]]);
+                }
             }
             a.extend((0..t_len * e).map(|r| self.roll.actions[r * n + i]));
         }
-        for r in 0..(t_len + 1) * e {
-            for (i, &d) in dims.iter().enumerate() {
-                let x = (r * n + i) * s;
-                bt.joint.extend_from_slice(&self.roll.obs[x..x + d]);
+        if joint {
+            for r in 0..(t_len + 1) * e {
+                for (i, &d) in dims.iter().enumerate() {
+                    let x = (r * n + i) * s;
+                    bt.joint.extend_from_slice(&self.roll.obs[x..x + d]);
+                }
             }
         }
         bt.obs_mask.clear();

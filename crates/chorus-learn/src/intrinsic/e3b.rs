@@ -162,7 +162,7 @@ impl E3b {
     /// then the sequential Sherman–Morrison updates.
     pub fn bonus_rows(&mut self, x: &[f32], rows: usize, out: &mut [f32]) {
         let k = self.embed();
-        let mut psi = Vec::new();
+        let mut psi = std::mem::take(&mut self.psi);
         self.embed_rows(x, rows, &mut psi);
         for (r, o) in out[..rows].iter_mut().enumerate() {
             *o = self.bonus_of_embedding(&psi[r * k..(r + 1) * k]);
@@ -171,12 +171,9 @@ impl E3b {
     }
 
     /// `ψ` of the `rows` rows of `x: [rows, inp]` (one batched forward), into `psi`
-    /// (`[rows, k]`; its allocation is reused: pass back the same buffer).
+    /// (`[rows, k]`, overwritten; pass the same buffer each time to reuse its allocation).
     pub fn embed_rows(&mut self, x: &[f32], rows: usize, psi: &mut Vec<f32>) {
         let mut s = std::mem::take(&mut self.scratch);
-        if psi.capacity() == 0 {
-            *psi = std::mem::take(&mut self.psi);
-        }
         let inp = self.encoder.layers[0].inp;
         let out = forward_into(&self.params, &self.encoder, &x[..rows * inp], rows, &mut s);
         psi.clear();

@@ -314,7 +314,8 @@ impl IntrinsicSet {
     /// Trains every module on `[T, B]` transitions: per agent observations `obs[i]:
     /// [T+1, B, obs_i]` and actions `actions[i]: [T, B]`, the joint observation `joint:
     /// [T+1, B, Σ obs]`, `obs_mask: [T+1, B]` (rows RND trains on) and `mask: [T, B]`
-    /// (transitions the inverse model trains on). LIM reports the mean over agents.
+    /// (transitions the inverse model trains on). JIM reads only `joint`, LIM only `obs`
+    /// (the other may be empty). LIM reports the mean over agents.
     #[allow(clippy::too_many_arguments)]
     pub fn train_on(
         &mut self,

@@ -1460,9 +1460,9 @@ impl Mappo {
         let l_actor = mean_of(tp, &actor_terms);
         let l_value = mean_of(tp, &value_terms);
         // language losses on a sample of (step, env, agent) items (seed-code §2.4)
-        let mut lang_terms: Option<(Var, Var)> = None;
+        // the encodings they compare: from the dataset's stored examples or from the rollout
         let from_dataset = self.dataset.as_ref().is_some_and(|d| !d.is_empty());
-        if comm.language_losses() && from_dataset {
+        let lang_in = if comm.language_losses() && from_dataset {
             let lm = self.language.as_ref().expect("language variants have one");
             let ds = self.dataset.as_ref().expect("checked above");
             // whole examples, every agent of each: the items of eq. 5.1–5.5
@@ -1519,17 +1519,7 @@ impl Mappo {
             });
             self.items.clear();
             self.items.extend(0..(m * n) as u32);
-            let losses = language_losses(
-                lm,
-                tp,
-                p,
-                (je, cx),
-                (&self.msgs, &self.items, n, ml),
-                (&mut self.tokens, &mut self.lengths),
-            );
-            (st.clip_loss, st.capt_loss) =
-                (tp.value(losses.0)[0] as f64, tp.value(losses.1)[0] as f64);
-            lang_terms = Some(losses);
+            Some((je, cx))
         } else if comm.language_losses() && !self.language_frozen {
             let lm = self.language.as_ref().expect("language variants have one");
             let total = rows * n;
@@ -1551,11 +1541,18 @@ impl Mappo {
                 tp.gather_rows(stacked_ctx, ids)
             });
             gather_msgs(&roll.oracle, &mut self.msgs);
+            Some((je, cx))
+        } else {
+            None
+        };
+        let mut lang_terms: Option<(Var, Var)> = None;
+        if let Some(enc) = lang_in {
+            let lm = self.language.as_ref().expect("language variants have one");
             let losses = language_losses(
                 lm,
                 tp,
                 p,
-                (je, cx),
+                enc,
                 (&self.msgs, &self.items, n, ml),
                 (&mut self.tokens, &mut self.lengths),
             );
