@@ -498,14 +498,38 @@ fn mappo_run_resumes_to_the_same_csvs() {
     ]);
     let e = fails(&bad.iter().map(|s| s.as_str()).collect::<Vec<_>>());
     assert!(e.contains("algo.intrinsic_mode"), "{e}");
-    // the unfinished variant is refused by name
-    let mut bad = args(&d.join("d"));
-    bad.extend(["--set".into(), "algo.comm=emergent-discrete".into()]);
-    let e = fails(&bad.iter().map(|s| s.as_str()).collect::<Vec<_>>());
-    assert!(
-        e.contains("algo.comm") && e.contains("emergent-discrete"),
-        "{e}"
-    );
+    // Emergent-Discrete (its Gumbel draws in rollout and update) resumes exactly too
+    let ed = |out: &Path| -> Vec<String> {
+        let mut a = args(out);
+        for kv in [
+            "language.dataset_size=0",
+            "algo.language_stop_after=0",
+            "algo.comm=emergent-discrete",
+        ] {
+            a.extend(["--set".into(), kv.into()]);
+        }
+        a
+    };
+    let (da, db) = (d.join("da"), d.join("db"));
+    ok(&ed(&da).iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    let o = Command::new(env!("CARGO_BIN_EXE_chorus"))
+        .args(ed(&db))
+        .env("CHORUS_STOP_AFTER_FRAMES", "1200")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    ok(&["train", "--resume", db.to_str().unwrap(), "--quiet"]);
+    for f in ["episodes.csv", "eval.csv", "updates.csv"] {
+        let x = read(&da.join(f));
+        assert!(x.lines().count() > 3, "emergent-discrete {f} too short");
+        assert_eq!(
+            x,
+            read(&db.join(f)),
+            "emergent-discrete {f} differs after resume"
+        );
+    }
+    let info: serde_json::Value = serde_json::from_str(&read(&da.join("run.json"))).unwrap();
+    assert_eq!(info["algorithm"], "emergent-discrete");
     // Frozen-K stops the Language variant's oracle only; a dataset needs language losses
     for (set, key) in [
         ("algo.comm=oracle", "algo.language_stop_after"),

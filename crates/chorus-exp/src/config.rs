@@ -96,7 +96,7 @@ pub struct AlgoConfig {
     pub name: LearnerName,
     /// MAPPO's communication (thesis Table 5.1): `none` (plain MAPPO), `no-comm`, `language`,
     /// `oracle`, `emergent-continuous`, `observations`, `no-comm+language`,
-    /// `oracle+no-language` (`none`). `emergent-discrete` is not finished and is rejected.
+    /// `oracle+no-language`, `emergent-discrete` (`none`).
     pub comm: Comm,
     /// `none`, `rnd`, `noveld`, `e3b` or `e2s-noveld` (`none`).
     pub intrinsic: IntrinsicAlgo,
@@ -374,12 +374,6 @@ impl Config {
             return Err(bad("algo.beta", "must be a non-negative number"));
         }
         if self.algo.name == LearnerName::Mappo {
-            if self.algo.comm == Comm::EmergentDiscrete {
-                return Err(bad(
-                    "algo.comm",
-                    "`emergent-discrete` is not finished: its straight-through speaker does not yet learn the referential test game (see the README)",
-                ));
-            }
             if self.algo.language_stop_after > 0 && self.algo.comm != Comm::Language {
                 return Err(bad(
                     "algo.language_stop_after",

@@ -352,6 +352,7 @@ fn each_variant_wires_the_right_gradients() {
 /// so only agents that communicate can beat chance (1/K).
 struct Referential {
     spec: chorus_env::EnvSpec,
+    k: usize,
     target: usize,
     rng: chorus_rng::Rng,
     oracle: RefOracle,
@@ -385,11 +386,12 @@ impl chorus_env::Oracle for RefOracle {
 }
 
 impl Referential {
-    fn new() -> Referential {
-        let mut spec = chorus_env::EnvSpec::uniform("referential", 2, K, K, 1);
-        spec.n_actions = vec![1, K];
+    fn with_targets(k: usize) -> Referential {
+        let mut spec = chorus_env::EnvSpec::uniform("referential", 2, k, k, 1);
+        spec.n_actions = vec![1, k];
         Referential {
             spec,
+            k,
             target: 0,
             rng: chorus_rng::Rng::new(0),
             oracle: RefOracle,
@@ -407,7 +409,7 @@ impl chorus_env::Env for Referential {
     }
     fn reset(&mut self, seed: u64, obs: &mut [f32]) {
         self.rng = chorus_rng::Rng::new(seed);
-        self.target = self.rng.index(K);
+        self.target = self.rng.index(self.k);
         self.observe(obs);
     }
     fn step(&mut self, a: &[usize], obs: &mut [f32], r: &mut [f32]) -> chorus_env::StepOutcome {
@@ -430,7 +432,7 @@ impl chorus_env::Env for Referential {
         obs: &mut [f32],
     ) -> Result<(), chorus_env::EnvError> {
         self.rng = chorus_rng::Rng::new(seed);
-        self.target = s["target"].as_u64().unwrap_or(0) as usize % K;
+        self.target = s["target"].as_u64().unwrap_or(0) as usize % self.k;
         self.observe(obs);
         Ok(())
     }
@@ -449,7 +451,12 @@ fn referential_score(comm: Comm) -> (f64, f64) {
 }
 
 fn referential_score_n(comm: Comm, updates: usize) -> (f64, f64) {
-    let mut tr = referential_trainer(comm, updates, LanguageConfig::default(), 0);
+    let tr = referential_trainer(comm, updates, LanguageConfig::default(), 0);
+    last_rollouts_score(tr, updates)
+}
+
+/// Mean team reward of the last 5 of `updates` rollouts, and the final ε.
+fn last_rollouts_score(mut tr: OnPolicyTrainer, updates: usize) -> (f64, f64) {
     let mut last = Vec::new();
     for k in 0..updates {
         let mut eps = Vec::new();
@@ -468,6 +475,18 @@ fn referential_trainer(
     updates: usize,
     lang: LanguageConfig,
     stop_after: u64,
+) -> OnPolicyTrainer {
+    referential_trainer_with(comm, updates, lang, stop_after, K, 1)
+}
+
+/// [`referential_trainer`] on a game of `k ≤ 4` targets from `seed`.
+fn referential_trainer_with(
+    comm: Comm,
+    updates: usize,
+    lang: LanguageConfig,
+    stop_after: u64,
+    k: usize,
+    seed: u64,
 ) -> OnPolicyTrainer {
     let cfg = MappoConfig {
         hidden: 16,
@@ -490,16 +509,17 @@ fn referential_trainer(
             ..lang
         },
         frames: updates as u64 * 64,
-        seed: 1,
+        seed,
         language_stop_after: stop_after,
         intrinsic: Default::default(),
     };
-    OnPolicyTrainer::new(|| Ok(Box::new(Referential::new())), &setup).unwrap()
+    OnPolicyTrainer::new(move || Ok(Box::new(Referential::with_targets(k))), &setup).unwrap()
 }
 
 /// The referential game is solved (≥ 0.9) by the Language agents (generated messages once ε
 /// has decayed: ε < 0.03 over the last updates) and by Emergent-Continuous, and not by No
-/// Communication (≤ 0.4; chance is 0.25). Emergent-Discrete is not implemented yet.
+/// Communication (≤ 0.4; chance is 0.25). Emergent-Discrete does not solve this 4-target
+/// game (see the next test).
 #[test]
 fn referential_game_needs_communication() {
     let (lang, eps) = referential_score(Comm::Language);
@@ -513,6 +533,30 @@ fn referential_game_needs_communication() {
     assert!(lang >= 0.9, "language {lang}");
     assert!(cont >= 0.9, "emergent-continuous {cont}");
     assert!(none <= 0.4, "no-comm {none}");
+}
+
+/// Emergent-Discrete (straight-through Gumbel-softmax speaker, trained only through its
+/// listener) solves the 2-target referential game: the last 5 of 200 rollouts score ≥ 0.9 in
+/// each of seeds 1–3 (measured 0.97 in each), while No Communication stays at chance (≤ 0.6;
+/// chance is 0.5). On the 4-target game of the test above it stalls near 0.5 (two targets
+/// told apart, seeds 1–3, 300 rollouts): a speaker whose two targets share a word does not
+/// find a third, the known weakness of a straight-through estimator at word level.
+#[test]
+fn emergent_discrete_solves_the_two_target_referential_game() {
+    let updates = 200;
+    let score = |comm, seed| {
+        let tr = referential_trainer_with(comm, updates, LanguageConfig::default(), 0, 2, seed);
+        last_rollouts_score(tr, updates).0
+    };
+    let ed: Vec<f64> = (1..=3)
+        .map(|seed| score(Comm::EmergentDiscrete, seed))
+        .collect();
+    let none = score(Comm::NoComm, 1);
+    eprintln!("emergent-discrete {ed:.3?} no-comm {none:.3}");
+    for (k, s) in ed.iter().enumerate() {
+        assert!(*s >= 0.9, "emergent-discrete seed {}: {s}", k + 1);
+    }
+    assert!(none <= 0.6, "no-comm {none}");
 }
 
 /// Frozen-K (thesis §5.5.2): once `language_stop_after` frames are done, ε is 0, the

@@ -233,6 +233,13 @@ pub enum Comm {
     /// Token sentences sampled by each speaker's decoder with a straight-through
     /// Gumbel-softmax, trained end to end by the RL loss through the listeners (no language
     /// losses; the authors' code never trained this variant, seed-code §5.13).
+    ///
+    /// The centralised critics read the heard messages too, but with the value loss's
+    /// gradient stopped there: a speaker is shaped by its listeners' policy loss only. The
+    /// critics see the joint observation the messages are drawn from, so a message tells them
+    /// nothing new, and their regression onto noisy returns pushed the speakers around: on
+    /// the 2-target referential test game 1 of 3 seeds learned with that gradient, 4 of 5
+    /// without it. (Emergent-Continuous keeps the authors' end-to-end critic path.)
     #[serde(rename = "emergent-discrete")]
     EmergentDiscrete,
     /// No messages exchanged, language losses trained.
@@ -1420,7 +1427,14 @@ impl Mappo {
                     let hm = tp.input(&self.mb_hm, &[b, h]);
                     let (_, cs) = ce.forward(tp, p, m, hm, Some(cont));
                     let cs = tp.reshape(cs, &[rows, h]);
-                    (tp.concat(&[cs, enc_obs[i]]), tp.concat(&[cs, enc_joint[i]]))
+                    // Emergent-Discrete: the critic reads the heard message but its value loss
+                    // does not shape it (see `Comm::EmergentDiscrete`)
+                    let cv = if comm == Comm::EmergentDiscrete {
+                        tp.detach(cs)
+                    } else {
+                        cs
+                    };
+                    (tp.concat(&[cs, enc_obs[i]]), tp.concat(&[cv, enc_joint[i]]))
                 }
                 _ => (enc_obs[i], enc_joint[i]),
             };
