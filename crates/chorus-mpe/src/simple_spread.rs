@@ -114,25 +114,26 @@ impl SimpleSpread {
     fn write_obs(&self, obs: &mut [f32]) {
         let n = self.cfg.n_agents;
         let stride = self.spec.obs_stride;
-        let es = &self.world.entities;
-        for i in 0..n {
-            let row = &mut obs[i * stride..(i + 1) * stride];
-            let me = &es[i];
-            let mut k = 0;
-            for v in me.vel.iter().chain(&me.pos) {
-                k = common::put(row, k, *v);
+        let (agents, rest) = self.world.entities.split_at(n);
+        let landmarks = &rest[..n];
+        // [vel, pos, landmarks − pos, other agents − pos, zero comm], sliced once per row
+        for (i, row) in obs.chunks_exact_mut(stride).take(n).enumerate() {
+            let me = &agents[i];
+            let [px, py] = me.pos;
+            let (own, row) = row.split_at_mut(4);
+            own.copy_from_slice(&[me.vel[0] as f32, me.vel[1] as f32, px as f32, py as f32]);
+            let (marks, row) = row.split_at_mut(2 * n);
+            for (c, l) in marks.chunks_exact_mut(2).zip(landmarks) {
+                c[0] = (l.pos[0] - px) as f32;
+                c[1] = (l.pos[1] - py) as f32;
             }
-            for l in &es[n..2 * n] {
-                k = common::put(row, k, l.pos[0] - me.pos[0]);
-                k = common::put(row, k, l.pos[1] - me.pos[1]);
+            let (others, row) = row.split_at_mut(2 * (n - 1));
+            let seen = agents[..i].iter().chain(&agents[i + 1..]);
+            for (c, o) in others.chunks_exact_mut(2).zip(seen) {
+                c[0] = (o.pos[0] - px) as f32;
+                c[1] = (o.pos[1] - py) as f32;
             }
-            for (j, o) in es[..n].iter().enumerate() {
-                if j != i {
-                    k = common::put(row, k, o.pos[0] - me.pos[0]);
-                    k = common::put(row, k, o.pos[1] - me.pos[1]);
-                }
-            }
-            row[k..k + DIM_C * (n - 1)].fill(0.0);
+            row[..DIM_C * (n - 1)].fill(0.0);
         }
     }
 

@@ -161,6 +161,12 @@ impl WorldParams {
 pub fn softplus(z: f64) -> f64 {
     if z == 0.0 {
         std::f64::consts::LN_2
+    } else if z < -746.0 {
+        // exp underflows to 0 (and would take libm's slow errno path to say so)
+        0.0
+    } else if z < -40.0 {
+        // exp(z) < 2⁻⁵⁴, where log1p(x) = x − x²/2 + … rounds to x itself: skip the call
+        z.exp()
     } else if z < 0.0 {
         z.exp().ln_1p()
     } else if z > 0.0 {

@@ -86,6 +86,12 @@ fn softplus_follows_numpy_branches() {
     assert_eq!(softplus(-1000.0), 0.0);
     assert!(close(softplus(10.0), 10.0 + (-10.0f64).exp().ln_1p(), 0.0));
     assert!(close(softplus(-2.0), 0.126_928_011_042_972_1, 1e-15));
+    // far apart, the call-skipping branches give numpy's `log1p(exp(z))` to the bit
+    let mut z = -800.0f64;
+    while z < 0.0 {
+        assert_eq!(softplus(z).to_bits(), z.exp().ln_1p().to_bits(), "z = {z}");
+        z += 0.0137;
+    }
     // Apart by 0.05 with k = 1e-3: tiny but not zero.
     let far = penetration(0.35, 0.3, 1e-3);
     assert!(far > 0.0 && far < 1e-23, "{far}");
