@@ -530,6 +530,13 @@ fn mappo_run_resumes_to_the_same_csvs() {
     }
     let info: serde_json::Value = serde_json::from_str(&read(&da.join("run.json"))).unwrap();
     assert_eq!(info["algorithm"], "emergent-discrete");
+    // its sample messages are the words it sent (always max_len of them)
+    let upd = read(&da.join("updates.csv"));
+    let sample = upd.lines().last().unwrap().rsplit(",\"").next().unwrap();
+    assert!(
+        sample.starts_with("0: ") && !sample.starts_with("0:  "),
+        "{sample}"
+    );
     // Frozen-K stops the Language variant's oracle only; a dataset needs language losses
     for (set, key) in [
         ("algo.comm=oracle", "algo.language_stop_after"),

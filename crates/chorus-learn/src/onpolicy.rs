@@ -666,11 +666,18 @@ impl OnPolicyTrainer {
     }
 
     /// The first environment's messages at the latest step as text, `generated / oracle`
-    /// per agent (language variants; empty otherwise).
+    /// per agent (language variants; the sent words for Emergent-Discrete; empty otherwise).
     pub fn sample_messages(&self) -> String {
         let (n, l) = (self.spec.n_agents, self.msg_len);
         if l == 0 {
             return String::new();
+        }
+        if self.learner.comm() == Comm::EmergentDiscrete {
+            // emergent words have no oracle to compare with: what each agent sent
+            return (0..n)
+                .map(|i| format!("{i}: {}", self.decode(&self.sent[i * l..(i + 1) * l])))
+                .collect::<Vec<_>>()
+                .join(" | ");
         }
         let gen = &self.learner.generated;
         (0..n)
