@@ -22,8 +22,9 @@
 //! the same seed and actions give bit-identical buffers for any thread count.
 //!
 //! ## Threads
-//! With `threads = T > 1`, `T - 1` persistent worker threads (started once, parked on a
-//! condition variable between steps) and the calling thread each own a contiguous segment of
+//! With `threads = T > 1`, `T - 1` persistent worker threads (started once; between steps
+//! they watch for the next one for 200 µs, then park on a condition variable) and the calling
+//! thread each own a contiguous segment of
 //! the batch, split into chunks of about `B / 16T` copies claimed from an atomic counter; a
 //! thread that finishes its segment claims the remaining chunks of the others. A worker the OS
 //! schedules late finds the work done instead of stalling the step. On a machine busy with other work a worker
@@ -34,7 +35,7 @@
 //! its result. A step allocates nothing, with or without threads.
 
 use crate::{Env, EnvError, Rng};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::Instant;
@@ -528,6 +529,8 @@ struct PoolState {
 
 struct PoolShared {
     state: Mutex<PoolState>,
+    /// `state.generation`, readable without the lock, for workers spinning before they park.
+    published: AtomicU64,
     wake: Condvar,
     /// Workers currently inside the job.
     active: AtomicUsize,
@@ -549,6 +552,12 @@ struct Pool {
 /// Iterations the caller spins waiting for workers to leave the job before sleeping.
 const SPIN: u32 = 1 << 12;
 
+/// How long a worker that finished a job watches for the next one before parking. Waking a
+/// parked thread costs tens of microseconds on a VM, a good part of a step of 1000 copies, and
+/// a caller that steps in a loop (e.g. from Python, a few microseconds between steps) publishes
+/// the next job well within this.
+const WORKER_SPIN: std::time::Duration = std::time::Duration::from_micros(200);
+
 impl Pool {
     fn new(workers: usize) -> Self {
         let shared = Arc::new(PoolShared {
@@ -557,6 +566,7 @@ impl Pool {
                 job: None,
                 shutdown: false,
             }),
+            published: AtomicU64::new(0),
             wake: Condvar::new(),
             active: AtomicUsize::new(0),
             done_lock: Mutex::new(()),
@@ -593,6 +603,7 @@ impl Pool {
             let erased: &'static (dyn Fn(usize) + Sync) = unsafe { std::mem::transmute(job) };
             st.job = Some(JobPtr(erased));
             st.generation += 1;
+            sh.published.store(st.generation, Ordering::Release);
         }
         sh.wake.notify_all();
         let mine = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| job(0)));
@@ -623,6 +634,17 @@ impl Pool {
 fn worker(sh: Arc<PoolShared>, index: usize) {
     let mut seen = 0u64;
     loop {
+        // watch for the next job for a while before parking (see `WORKER_SPIN`); the locked
+        // path below takes it either way
+        let start = Instant::now();
+        'watch: while sh.published.load(Ordering::Acquire) == seen {
+            for _ in 0..64 {
+                std::hint::spin_loop();
+            }
+            if start.elapsed() > WORKER_SPIN {
+                break 'watch;
+            }
+        }
         let job = {
             let mut st = sh.state.lock().unwrap_or_else(|e| e.into_inner());
             while st.generation == seen && !st.shutdown {
