@@ -431,18 +431,7 @@ fn mappo_run_resumes_to_the_same_csvs() {
         "{out}"
     );
     let b = d.join("b");
-    let o = Command::new(env!("CARGO_BIN_EXE_chorus"))
-        .args(args(&b))
-        .env("CHORUS_STOP_AFTER_FRAMES", "1200")
-        .output()
-        .unwrap();
-    assert!(!o.status.success());
-    ok(&["train", "--resume", b.to_str().unwrap(), "--quiet"]);
-    for f in ["episodes.csv", "eval.csv", "updates.csv"] {
-        let x = read(&a.join(f));
-        assert!(x.lines().count() > 3, "{f} too short");
-        assert_eq!(x, read(&b.join(f)), "{f} differs after stop + resume");
-    }
+    assert_resumes_to(&a, &b, &args(&b), 1200, "language");
     assert!(read(&a.join("eval.csv"))
         .starts_with("step,return_mean,return_std,success_rate,message_accuracy\n"));
     let updates = read(&a.join("updates.csv"));
@@ -511,23 +500,8 @@ fn mappo_run_resumes_to_the_same_csvs() {
         a
     };
     let (da, db) = (d.join("da"), d.join("db"));
-    ok(&ed(&da).iter().map(|s| s.as_str()).collect::<Vec<_>>());
-    let o = Command::new(env!("CARGO_BIN_EXE_chorus"))
-        .args(ed(&db))
-        .env("CHORUS_STOP_AFTER_FRAMES", "1200")
-        .output()
-        .unwrap();
-    assert!(!o.status.success());
-    ok(&["train", "--resume", db.to_str().unwrap(), "--quiet"]);
-    for f in ["episodes.csv", "eval.csv", "updates.csv"] {
-        let x = read(&da.join(f));
-        assert!(x.lines().count() > 3, "emergent-discrete {f} too short");
-        assert_eq!(
-            x,
-            read(&db.join(f)),
-            "emergent-discrete {f} differs after resume"
-        );
-    }
+    ok_v(&ed(&da));
+    assert_resumes_to(&da, &db, &ed(&db), 1200, "emergent-discrete");
     let info: serde_json::Value = serde_json::from_str(&read(&da.join("run.json"))).unwrap();
     assert_eq!(info["algorithm"], "emergent-discrete");
     // its sample messages are the words it sent (always max_len of them)
@@ -579,27 +553,9 @@ fn mappo_with_jim_resumes_to_the_same_csvs() {
     };
     for (mode, name) in [("joint", "mappo+jim"), ("local", "mappo+lim")] {
         let a = d.join(format!("a_{mode}"));
-        ok(&args(&a, mode)
-            .iter()
-            .map(|s| s.as_str())
-            .collect::<Vec<_>>());
+        ok_v(&args(&a, mode));
         let b = d.join(format!("b_{mode}"));
-        let o = Command::new(env!("CARGO_BIN_EXE_chorus"))
-            .args(args(&b, mode))
-            .env("CHORUS_STOP_AFTER_FRAMES", "1100")
-            .output()
-            .unwrap();
-        assert!(!o.status.success());
-        ok(&["train", "--resume", b.to_str().unwrap(), "--quiet"]);
-        for f in ["episodes.csv", "eval.csv", "updates.csv"] {
-            let x = read(&a.join(f));
-            assert!(x.lines().count() > 3, "{f} too short");
-            assert_eq!(
-                x,
-                read(&b.join(f)),
-                "{mode}: {f} differs after stop + resume"
-            );
-        }
+        assert_resumes_to(&a, &b, &args(&b, mode), 1100, mode);
         let episodes = read(&a.join("episodes.csv"));
         let ints: Vec<f64> = episodes
             .lines()
@@ -671,6 +627,28 @@ fn tiny_pp(out: &Path, preset: &str, frames: u64, sets: &[&str]) -> Vec<String> 
     .chain(sets.iter().copied())
     .collect();
     run_args("predator_prey.toml", out, &all)
+}
+
+/// Runs `args(b)` stopped after `stop_after` frames (`CHORUS_STOP_AFTER_FRAMES`), resumes it,
+/// and asserts its episodes, eval and updates CSVs equal those of the uninterrupted run in `a`
+/// (already trained), each longer than 3 lines.
+fn assert_resumes_to(a: &Path, b: &Path, args: &[String], stop_after: u64, what: &str) {
+    let o = Command::new(env!("CARGO_BIN_EXE_chorus"))
+        .args(args)
+        .env("CHORUS_STOP_AFTER_FRAMES", stop_after.to_string())
+        .output()
+        .unwrap();
+    assert!(!o.status.success(), "{what}: the stopped run did not stop");
+    ok(&["train", "--resume", b.to_str().unwrap(), "--quiet"]);
+    for f in ["episodes.csv", "eval.csv", "updates.csv"] {
+        let x = read(&a.join(f));
+        assert!(x.lines().count() > 3, "{what}: {f} too short");
+        assert_eq!(
+            x,
+            read(&b.join(f)),
+            "{what}: {f} differs after stop + resume"
+        );
+    }
 }
 
 fn ok_v(v: &[String]) -> String {
