@@ -87,8 +87,7 @@ pub fn team(a: &TeamArgs) -> Result<()> {
         out!("{} {:.3} ± {:.3}", c.composition, c.mean, c.std);
     }
     if let Some(p) = &a.json {
-        let text = serde_json::to_string_pretty(&r)?;
-        std::fs::write(p, text).with_context(|| format!("writing {}", p.display()))?;
+        run::write_json(p, &r)?;
     }
     Ok(())
 }
@@ -138,8 +137,7 @@ pub fn interact(a: &InteractArgs) -> Result<()> {
         out!("{:<10} {}", c.condition, f.join(" "));
     }
     if let Some(p) = &a.json {
-        let text = serde_json::to_string_pretty(&r)?;
-        std::fs::write(p, text).with_context(|| format!("writing {}", p.display()))?;
+        run::write_json(p, &r)?;
     }
     Ok(())
 }

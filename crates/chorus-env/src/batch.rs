@@ -637,12 +637,9 @@ fn worker(sh: Arc<PoolShared>, index: usize) {
         // watch for the next job for a while before parking (see `WORKER_SPIN`); the locked
         // path below takes it either way
         let start = Instant::now();
-        'watch: while sh.published.load(Ordering::Acquire) == seen {
+        while sh.published.load(Ordering::Acquire) == seen && start.elapsed() <= WORKER_SPIN {
             for _ in 0..64 {
                 std::hint::spin_loop();
-            }
-            if start.elapsed() > WORKER_SPIN {
-                break 'watch;
             }
         }
         let job = {

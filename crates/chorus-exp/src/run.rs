@@ -210,7 +210,9 @@ impl Csv {
     }
 }
 
-fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
+/// Writes `value` as pretty JSON to `path`, atomically (a reader sees the old file or the
+/// whole new one).
+pub fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     let text = serde_json::to_string_pretty(value)?;
     chorus_nn::io::write_atomic(path, text.as_bytes())
         .with_context(|| format!("writing {}", path.display()))
@@ -240,13 +242,6 @@ pub fn load_trainer(dir: &Path) -> Result<(RunInfo, AnyTrainer)> {
 /// `run.init_from`: the networks of the run in `src` start `trainer`.
 fn init_from(trainer: &mut AnyTrainer, src: &Path) -> Result<()> {
     let ctx = || format!("run.init_from = {:?}", src.display().to_string());
-    if !src.join("run.json").exists() {
-        return Err(anyhow::anyhow!(
-            "{} holds no run (no run.json)",
-            src.display()
-        ))
-        .with_context(ctx);
-    }
     let (_, from) = load_trainer(src).with_context(ctx)?;
     trainer.init_from(&from).with_context(ctx)?;
     tracing::info!(from = %src.display(), "networks initialised from a trained run");
@@ -267,16 +262,8 @@ fn read_checkpoint(dir: &Path) -> Result<CheckpointIn> {
             );
         }
     }
-    let ck: CheckpointIn = bincode::deserialize(&bytes)
-        .with_context(|| format!("{} is not a Chorus checkpoint", p.display()))?;
-    if ck.meta.version != CHECKPOINT_VERSION {
-        bail!(
-            "{}: checkpoint version {} (this build reads {CHECKPOINT_VERSION})",
-            p.display(),
-            ck.meta.version
-        );
-    }
-    Ok(ck)
+    bincode::deserialize(&bytes)
+        .with_context(|| format!("{} is not a Chorus checkpoint", p.display()))
 }
 
 /// Trains `cfg` into `dir` (a new folder, or an existing run when `resume`).

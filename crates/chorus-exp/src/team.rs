@@ -103,6 +103,10 @@ pub fn team_eval(runs: &[PathBuf], o: &TeamOptions) -> Result<TeamReport> {
         infos.push(info);
     }
     let n = members[0].spec().n_agents;
+    // one environment per episode of a team, reset from each team's seeds
+    let mut envs: Vec<Box<dyn Env>> = (0..o.episodes)
+        .map(|_| make_env(&infos[0].config))
+        .collect::<Result<_>>()?;
     let mut results = Vec::new();
     for comp in &o.compositions {
         let letters = parse_composition(comp, n, runs.len())?;
@@ -112,7 +116,7 @@ pub fn team_eval(runs: &[PathBuf], o: &TeamOptions) -> Result<TeamReport> {
             let slots = draw_team(&letters, runs.len(), &mut rng);
             let first = o.seed + (team * o.episodes) as u64;
             let seeds: Vec<u64> = (0..o.episodes as u64).map(|j| first + j).collect();
-            let returns = play_team(&mut members, &slots, &seeds, &infos[0])?;
+            let returns = play_team(&mut members, &slots, &seeds, &mut envs);
             scores.push(returns.iter().sum::<f64>() / returns.len() as f64);
         }
         let mean = scores.iter().sum::<f64>() / scores.len() as f64;
@@ -174,21 +178,18 @@ fn draw_team(letters: &[usize], runs: usize, rng: &mut Rng) -> Vec<usize> {
     order.iter().map(|&k| pool[k]).collect()
 }
 
-/// Greedy episodes from `seeds`, one environment each, stepped side by side, with slot `i`
-/// played by run `slots[i]`; returns each episode's team return.
+/// Greedy episodes from `seeds` on `envs` (one each, reset here), stepped side by side, with
+/// slot `i` played by run `slots[i]`; returns each episode's team return.
 fn play_team(
     members: &mut [Box<OnPolicyTrainer>],
     slots: &[usize],
     seeds: &[u64],
-    info: &RunInfo,
-) -> Result<Vec<f64>> {
+    envs: &mut [Box<dyn Env>],
+) -> Vec<f64> {
     let e = seeds.len();
     let spec = members[slots[0]].spec().clone();
     let (n, stride) = (spec.n_agents, spec.obs_stride);
     let row = n * stride;
-    let mut envs: Vec<Box<dyn Env>> = (0..e)
-        .map(|_| make_env(&info.config))
-        .collect::<Result<_>>()?;
     let mut obs = vec![0.0f32; e * row];
     for (b, env) in envs.iter_mut().enumerate() {
         env.reset(seeds[b], &mut obs[b * row..(b + 1) * row]);
@@ -226,7 +227,7 @@ fn play_team(
         && comm != Comm::Oracle
         && comm != Comm::OracleNoLanguage;
     for _step in 0..spec.max_steps.max(1) {
-        OnPolicyTrainer::describe(&envs, &spec, &obs, l, &mut oracle);
+        OnPolicyTrainer::describe(envs, &spec, &obs, l, &mut oracle);
         if mixes {
             // what each slot says, made by its own run (recurrent states untouched)
             for (j, &k) in used.iter().enumerate() {
@@ -297,5 +298,5 @@ fn play_team(
             break;
         }
     }
-    Ok(returns)
+    returns
 }
