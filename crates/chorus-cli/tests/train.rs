@@ -229,10 +229,41 @@ fn stopped_run_resumes_to_the_same_csvs_and_run_json_is_complete() {
         .output()
         .unwrap();
     assert!(!o.status.success());
+    // a copy of the stopped run, to spoil its checkpoint below
+    let c = d.join("c");
+    std::fs::create_dir_all(&c).unwrap();
+    for f in std::fs::read_dir(&b).unwrap() {
+        let f = f.unwrap().path();
+        std::fs::copy(&f, c.join(f.file_name().unwrap())).unwrap();
+    }
     ok(&["train", "--resume", b.to_str().unwrap(), "--quiet"]);
     for f in ["episodes.csv", "eval.csv"] {
         assert_eq!(read(&a.join(f)), read(&b.join(f)), "{f}");
     }
+    // a checkpoint of another layout version and a damaged one are named as such
+    let ck = c.join("checkpoint.bin");
+    let good = read_bytes(&ck);
+    let mut other = good.clone();
+    let v = u32::from_le_bytes([good[0], good[1], good[2], good[3]]);
+    other[..4].copy_from_slice(&(v + 1).to_le_bytes());
+    std::fs::write(&ck, &other).unwrap();
+    let e = fails(&["train", "--resume", c.to_str().unwrap(), "--quiet"]);
+    assert!(
+        e.contains("checkpoint.bin")
+            && e.contains(&format!("checkpoint version {}", v + 1))
+            && e.contains(&format!("this build reads {v}")),
+        "{e}"
+    );
+    std::fs::write(&ck, &good[..good.len() / 2]).unwrap();
+    let e = fails(&["train", "--resume", c.to_str().unwrap(), "--quiet"]);
+    assert!(
+        e.contains("checkpoint.bin is not a Chorus checkpoint"),
+        "{e}"
+    );
+    // without a checkpoint (a run killed before its first) the run starts over, to the same end
+    std::fs::remove_file(&ck).unwrap();
+    ok(&["train", "--resume", c.to_str().unwrap(), "--quiet"]);
+    assert_eq!(read(&a.join("episodes.csv")), read(&c.join("episodes.csv")));
     let eps = read(&a.join("episodes.csv"));
     assert_eq!(
         eps.lines().next().unwrap(),

@@ -219,6 +219,46 @@ fn gumbel_decoder_into_encoder_gradients_check() {
     assert!(g_tau.iter().any(|g| g.abs() > 1e-7), "{g_tau:?}");
 }
 
+#[test]
+fn rollout_word_sampling_matches_the_straight_through_samples() {
+    // the allocation-free sampler the emergent-discrete speakers act with must choose the
+    // words the differentiable hard Gumbel decoder chooses for the same noise
+    const C: usize = 4;
+    const B: usize = 5;
+    const T: usize = 4;
+    let lc = cfg(3, 5);
+    let mut p = Params::new();
+    let m = model(&mut p, C, 6, &lc, 12);
+    let mut rng = Rng::new(9);
+    let ctx_vals: Vec<f32> = randn(B * C, &mut rng).iter().map(|x| x.tanh()).collect();
+    let mut greedy = vec![0u32; B * T];
+    m.generate_words(&p, &mut Tape::new(), &ctx_vals, T, &mut greedy);
+    let mut differs_from_greedy = 0;
+    let mut gen_tape = Tape::new();
+    let mut sampled = vec![0u32; B * T];
+    for seed in 0..20 {
+        let mut t = Tape::new();
+        let c = t.input(&ctx_vals, &[B, C]);
+        let (_, ids) = m.generate_gumbel(&mut t, &p, c, T, &mut Rng::new(seed));
+        let mut r = Rng::new(seed);
+        m.sample_words(&p, &mut gen_tape, &ctx_vals, T, &mut r, &mut sampled);
+        assert_eq!(sampled, ids, "seed {seed}");
+        // both consumed the same draws
+        assert_eq!(r.f64(), {
+            let mut q = Rng::new(seed);
+            (0..B * V * (T - 1)).for_each(|_| {
+                q.f64();
+            });
+            q.f64()
+        });
+        differs_from_greedy += usize::from(sampled != greedy);
+    }
+    assert!(
+        differs_from_greedy > 10,
+        "{differs_from_greedy} of 20 draws left greedy"
+    );
+}
+
 // ------------------------------------------------------------------ 2. padding invariance
 
 #[test]

@@ -415,7 +415,7 @@ impl LanguageModel {
         max_len: usize,
         out: &mut [u32],
     ) {
-        self.greedy(p, tape, context, max_len, false, out);
+        self.greedy(p, tape, context, max_len, false, None, out);
     }
 
     /// The greedy decoder of [`LanguageModel::generate`] (`words = false`) and
@@ -428,6 +428,7 @@ impl LanguageModel {
         context: &[f32],
         l: usize,
         words: bool,
+        mut noise: Option<&mut Rng>,
         out: &mut [u32],
     ) {
         let c = self.context_dim;
@@ -456,6 +457,19 @@ impl LanguageModel {
             let mut logits = t.linear(h, d.out_w, d.out_b, Act::None);
             if let Some(m) = mask {
                 logits = t.add(logits, m);
+            }
+            if let Some(rng) = noise.as_deref_mut() {
+                // the Gumbel-max trick, drawn as `Tape::gumbel_softmax` draws its noise
+                let g = F32_SCRATCH.with(|g| {
+                    let mut g = g.borrow_mut();
+                    g.clear();
+                    g.extend((0..b * self.vocab).map(|_| {
+                        let u = rng.f64().max(1e-300);
+                        -(-(u.ln())).ln() as f32
+                    }));
+                    t.input(&g, &[b, self.vocab])
+                });
+                logits = t.add(logits, g);
             }
             let ids = t.argmax(logits);
             let mut all_done = true;
@@ -520,7 +534,26 @@ impl LanguageModel {
         l: usize,
         out: &mut [u32],
     ) {
-        self.greedy(p, tape, context, l, true, out);
+        self.greedy(p, tape, context, l, true, None, out);
+    }
+
+    /// The emergent-discrete speakers' rollout sampling: [`LanguageModel::generate_words`]
+    /// with each word the argmax of its logits plus fresh Gumbel noise, i.e. a draw from the
+    /// word softmax. For the same draws these are the words the hard samples of
+    /// [`LanguageModel::generate_gumbel_with`] choose (dividing by the temperature does not
+    /// move an argmax), but nothing differentiable is built: acting needs only the ids, and
+    /// an update rebuilds the gradient path from them ([`LanguageModel::straight_through`]).
+    /// Writes `out: [B, l]` row-major, `l − 1` words then EOS.
+    pub fn sample_words(
+        &self,
+        p: &Params,
+        tape: &mut Tape,
+        context: &[f32],
+        l: usize,
+        rng: &mut Rng,
+        out: &mut [u32],
+    ) {
+        self.greedy(p, tape, context, l, true, Some(rng), out);
     }
 
     /// [`LanguageModel::generate_gumbel_with`] with hard (straight-through) samples, the

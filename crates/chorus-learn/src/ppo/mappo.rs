@@ -1047,14 +1047,15 @@ impl Mappo {
                 }
                 if comm == Comm::EmergentDiscrete {
                     // each speaker's sentence: Gumbel samples while training, greedy when not
-                    let mut gen = vec![0u32; e * l];
+                    let gen = &mut self.gen;
+                    gen.resize(e * l, 0);
                     for (i, &cv) in ctx.iter().enumerate() {
+                        self.ctx.clear();
+                        self.ctx.extend_from_slice(t.value(cv));
                         if greedy {
-                            self.ctx.clear();
-                            self.ctx.extend_from_slice(t.value(cv));
-                            lm.generate_words(p, &mut self.gen_tape, &self.ctx, l, &mut gen);
+                            lm.generate_words(p, &mut self.gen_tape, &self.ctx, l, gen);
                         } else {
-                            gen = lm.generate_gumbel(t, p, cv, l, rng).1;
+                            lm.sample_words(p, &mut self.gen_tape, &self.ctx, l, rng, gen);
                         }
                         for r in 0..e {
                             let k = (r * n + i) * l;
