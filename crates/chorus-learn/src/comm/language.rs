@@ -142,6 +142,16 @@ thread_local! {
 }
 
 /// Stores the ids `f(0), …, f(n − 1)` on the tape.
+/// How [`LanguageModel::greedy`] picks each token.
+enum Decode<'r> {
+    /// The argmax over the whole vocabulary; a sentence ends at its first EOS.
+    Free,
+    /// The argmax over the words (no `<SOS>`/`<EOS>`), `l − 1` of them, then EOS.
+    Words,
+    /// As `Words`, each word the argmax of its logits plus Gumbel noise drawn from the RNG.
+    SampledWords(&'r mut Rng),
+}
+
 fn push_ids(t: &mut Tape, n: usize, f: impl FnMut(usize) -> u32) -> Ids {
     ID_SCRATCH.with(|s| {
         let mut s = s.borrow_mut();
@@ -415,7 +425,7 @@ impl LanguageModel {
         max_len: usize,
         out: &mut [u32],
     ) {
-        self.greedy(p, tape, context, max_len, false, None, out);
+        self.greedy(p, tape, context, max_len, Decode::Free, out);
     }
 
     /// The greedy decoder of [`LanguageModel::generate`] (`words = false`) and
@@ -427,10 +437,10 @@ impl LanguageModel {
         tape: &mut Tape,
         context: &[f32],
         l: usize,
-        words: bool,
-        mut noise: Option<&mut Rng>,
+        mut how: Decode,
         out: &mut [u32],
     ) {
+        let words = !matches!(how, Decode::Free);
         let c = self.context_dim;
         assert!(
             context.len().is_multiple_of(c),
@@ -458,7 +468,7 @@ impl LanguageModel {
             if let Some(m) = mask {
                 logits = t.add(logits, m);
             }
-            if let Some(rng) = noise.as_deref_mut() {
+            if let Decode::SampledWords(rng) = &mut how {
                 // the Gumbel-max trick, drawn as `Tape::gumbel_softmax` draws its noise
                 let g = F32_SCRATCH.with(|g| {
                     let mut g = g.borrow_mut();
@@ -534,7 +544,7 @@ impl LanguageModel {
         l: usize,
         out: &mut [u32],
     ) {
-        self.greedy(p, tape, context, l, true, None, out);
+        self.greedy(p, tape, context, l, Decode::Words, out);
     }
 
     /// The emergent-discrete speakers' rollout sampling: [`LanguageModel::generate_words`]
@@ -553,7 +563,7 @@ impl LanguageModel {
         rng: &mut Rng,
         out: &mut [u32],
     ) {
-        self.greedy(p, tape, context, l, true, Some(rng), out);
+        self.greedy(p, tape, context, l, Decode::SampledWords(rng), out);
     }
 
     /// [`LanguageModel::generate_gumbel_with`] with hard (straight-through) samples, the
