@@ -18,7 +18,7 @@
 //! episodes from `mpe2` replay through [`Env::reset_to_json`].
 
 use crate::common::{self, Extras};
-use crate::world::{dist, ActionConvention, Entity, World, WorldParams};
+use crate::world::{closer_than, dist_sq, ActionConvention, Entity, World, WorldParams};
 use chorus_env::{Env, EnvError, EnvSpec, Frame, Rgb, Rng, StepOutcome};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
@@ -140,29 +140,37 @@ impl SimpleSpread {
     fn rewards(&self, rewards: &mut [f32]) -> f32 {
         let n = self.cfg.n_agents;
         let es = &self.world.entities;
+        // −Σ_l min_a dist: the square root of the least squared distance is the least
+        // distance, bit for bit (sqrt is correctly rounded, hence monotone)
         let mut global = 0.0f64;
         for l in &es[n..2 * n] {
             let mut m = f64::INFINITY;
             for a in &es[..n] {
-                let d = dist(a.pos, l.pos);
-                if d < m {
-                    m = d;
+                let d2 = dist_sq(a.pos, l.pos);
+                if d2 < m {
+                    m = d2;
                 }
             }
-            global -= m;
+            global -= m.sqrt();
+        }
+        // collision counts, once per pair (the distance is symmetric), kept in `rewards`
+        let rewards = &mut rewards[..n];
+        rewards.fill(0.0);
+        for i in 0..n {
+            for j in i + 1..n {
+                if closer_than(dist_sq(es[j].pos, es[i].pos), es[j].size + es[i].size) {
+                    rewards[i] -= 1.0;
+                    rewards[j] -= 1.0;
+                }
+            }
         }
         let lr = self.cfg.local_ratio;
         let mut sum = 0.0f64;
-        for i in 0..n {
-            let mut local = 0.0f64;
-            for j in 0..n {
-                if j != i && dist(es[j].pos, es[i].pos) < es[j].size + es[i].size {
-                    local -= 1.0;
-                }
-            }
-            let r = global * (1.0 - lr) + local * lr;
-            rewards[i] = r as f32;
-            sum += r;
+        for r in rewards.iter_mut() {
+            let local = *r as f64;
+            let v = global * (1.0 - lr) + local * lr;
+            *r = v as f32;
+            sum += v;
         }
         (sum / n as f64) as f32
     }

@@ -376,6 +376,31 @@ fn advance(e: &mut Entity, p: &WorldParams) {
     e.pos[1] += e.vel[1] * p.dt;
 }
 
+/// Squared Euclidean distance, the radicand of [`dist`] (so `dist(a, b) == dist_sq(a, b).sqrt()`
+/// bit for bit, and `dist_sq(a, b) == dist_sq(b, a)`).
+#[inline]
+pub fn dist_sq(a: [f64; 2], b: [f64; 2]) -> f64 {
+    let dx = a[0] - b[0];
+    let dy = a[1] - b[1];
+    dx * dx + dy * dy
+}
+
+/// `d2.sqrt() < r` for `d2 ≥ 0` and `r > 0`, decided from `d2` against `r²` and taking the
+/// square root only within a relative 10⁻¹² of the boundary, where `r²`'s rounding could
+/// decide it the wrong way. The answer is the one of `sqrt` itself (the MPE rules compare
+/// distances), at a multiply instead of a square root for nearly every pair.
+#[inline]
+pub fn closer_than(d2: f64, r: f64) -> bool {
+    let r2 = r * r;
+    if d2 < r2 * (1.0 - 1e-12) {
+        true
+    } else if d2 > r2 * (1.0 + 1e-12) {
+        false
+    } else {
+        d2.sqrt() < r
+    }
+}
+
 /// Euclidean distance, as `sqrt(sum(square(a − b)))`.
 #[inline]
 pub fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {

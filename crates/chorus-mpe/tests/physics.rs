@@ -1,7 +1,7 @@
 //! Hand-computed checks of the physics core: one step in each integration order, contact force
 //! values, wall rules and the two action conventions.
 
-use chorus_mpe::world::{penetration, softplus};
+use chorus_mpe::world::{closer_than, penetration, softplus};
 use chorus_mpe::{
     ActionConvention, ContactDenominator, Entity, Integration, WallRule, World, WorldParams,
 };
@@ -243,4 +243,39 @@ fn landmarks_never_move_and_integration_enum_is_exposed() {
         WorldParams::thesis(WallRule::Clamp).integration,
         Integration::Original
     );
+}
+
+#[test]
+fn closer_than_agrees_with_the_square_root_at_the_boundary() {
+    // every float within 64 ulps of r² (and a wider spread), for sizes the tasks use and
+    // random ones: closer_than must answer as `sqrt(d2) < r` does, including where comparing
+    // d2 against the rounded r² would not
+    let mut rng = chorus_rng::Rng::new(3);
+    let mut radii = vec![0.3, 0.2, 0.15 + 0.05, 0.1, 0.05 + 0.05, 0.15 + 0.15];
+    radii.extend((0..200).map(|_| rng.uniform(1e-3, 2.0)));
+    let (mut cases, mut naive_wrong) = (0, 0);
+    for &r in &radii {
+        let r2 = r * r;
+        let mut probe = |d2: f64| {
+            assert_eq!(closer_than(d2, r), d2.sqrt() < r, "d2 {d2:e} r {r:e}");
+            naive_wrong += usize::from((d2 < r2) != (d2.sqrt() < r));
+            cases += 1;
+        };
+        let mut d2 = r2;
+        for _ in 0..64 {
+            d2 = f64::from_bits(d2.to_bits() - 1);
+        }
+        for _ in 0..129 {
+            probe(d2);
+            d2 = f64::from_bits(d2.to_bits() + 1);
+        }
+        for k in [1e-14, 1e-12, 1e-10, 1e-6, 0.1, 0.9] {
+            probe(r2 * (1.0 - k));
+            probe(r2 * (1.0 + k));
+        }
+        probe(0.0);
+    }
+    assert_eq!(cases, radii.len() * (129 + 12 + 1));
+    // the probes reach cases where the rounded r² alone answers wrongly
+    assert!(naive_wrong > 0);
 }
