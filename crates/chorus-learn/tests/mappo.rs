@@ -536,26 +536,32 @@ fn referential_game_needs_communication() {
 }
 
 /// Emergent-Discrete (straight-through Gumbel-softmax speaker, trained only through its
-/// listener) solves the 2-target referential game: the last 5 of 200 rollouts score ≥ 0.9 in
-/// each of seeds 1–3 (measured 0.97 in each), while No Communication stays at chance (≤ 0.6;
-/// chance is 0.5). On the 4-target game of the test above it stalls near 0.5 (two targets
+/// listener) and Language (on its generated messages, ε < 0.03) solve the 2-target
+/// referential game: the last 5 of 200 rollouts score ≥ 0.9 in each of seeds 1–3 for
+/// Emergent-Discrete (measured 0.96–0.98) and seed 1 for Language, while No Communication
+/// stays at chance (≤ 0.6; chance is 0.5). On the 4-target game of the test above it stalls near 0.5 (two targets
 /// told apart, seeds 1–3, 300 rollouts): a speaker whose two targets share a word does not
 /// find a third, the known weakness of a straight-through estimator at word level.
 #[test]
 fn emergent_discrete_solves_the_two_target_referential_game() {
     let updates = 200;
-    let score = |comm, seed| {
+    let score_eps = |comm, seed| {
         let tr = referential_trainer_with(comm, updates, LanguageConfig::default(), 0, 2, seed);
-        last_rollouts_score(tr, updates).0
+        last_rollouts_score(tr, updates)
     };
+    let score = |comm, seed| score_eps(comm, seed).0;
     let ed: Vec<f64> = (1..=3)
         .map(|seed| score(Comm::EmergentDiscrete, seed))
         .collect();
     let none = score(Comm::NoComm, 1);
-    eprintln!("emergent-discrete {ed:.3?} no-comm {none:.3}");
+    // the same game, the same budget: the Language agents solve it on their own messages
+    let (lang, eps) = score_eps(Comm::Language, 1);
+    eprintln!("emergent-discrete {ed:.3?} language {lang:.3} (ε {eps:.4}) no-comm {none:.3}");
     for (k, s) in ed.iter().enumerate() {
         assert!(*s >= 0.9, "emergent-discrete seed {}: {s}", k + 1);
     }
+    assert!(eps < 0.03, "the language agents still hear the oracle: ε = {eps}");
+    assert!(lang >= 0.9, "language {lang}");
     assert!(none <= 0.6, "no-comm {none}");
 }
 
