@@ -560,7 +560,10 @@ fn emergent_discrete_solves_the_two_target_referential_game() {
     for (k, s) in ed.iter().enumerate() {
         assert!(*s >= 0.9, "emergent-discrete seed {}: {s}", k + 1);
     }
-    assert!(eps < 0.03, "the language agents still hear the oracle: ε = {eps}");
+    assert!(
+        eps < 0.03,
+        "the language agents still hear the oracle: ε = {eps}"
+    );
     assert!(lang >= 0.9, "language {lang}");
     assert!(none <= 0.6, "no-comm {none}");
 }

@@ -324,20 +324,31 @@ impl World {
 }
 
 /// Contact force on `a` from `b`, numpy's expression order: `((c·Δ)/den)·pen`.
+///
+/// Bodies farther apart than `dist_min + 747k` get `pen = 0` (the softplus of
+/// `z < −746` is 0), so the force is `(c·Δ)/den · 0`, a zero with the sign of `c·Δ`: that is
+/// returned without the square root, the divisions and the exponential. The test is on the
+/// squared distance and only where `747k` survives rounding next to `dist_min`, so the
+/// result is the full expression's, bit for bit and sign of zero included
+/// (`tests/physics.rs` compares the two over random pairs).
 #[inline]
 fn contact(p: &WorldParams, a: &Entity, b: &Entity) -> [f64; 2] {
     let dx = a.pos[0] - b.pos[0];
     let dy = a.pos[1] - b.pos[1];
-    let dist = (dx * dx + dy * dy).sqrt();
+    let d2 = dx * dx + dy * dy;
+    let (c, k) = (p.contact_force, p.contact_margin);
+    let far = (a.size + b.size) + 747.0 * k;
+    let (cx, cy) = (c * dx, c * dy);
+    if far > 0.0 && d2 > far * far && k > 1e-9 * far && cx.is_finite() && cy.is_finite() {
+        return [0.0f64.copysign(cx), 0.0f64.copysign(cy)];
+    }
+    let dist = d2.sqrt();
     let pen = penetration(dist, a.size + b.size, p.contact_margin);
     let den = match p.contact_denominator {
         ContactDenominator::Dist => dist,
         ContactDenominator::DistPlusEpsilon => dist + 1e-6,
     };
-    [
-        ((p.contact_force * dx) / den) * pen,
-        ((p.contact_force * dy) / den) * pen,
-    ]
+    [(cx / den) * pen, (cy / den) * pen]
 }
 
 /// Wall check against `p + v·dt`, then `p += v·dt`.

@@ -279,3 +279,75 @@ fn closer_than_agrees_with_the_square_root_at_the_boundary() {
     // the probes reach cases where the rounded r² alone answers wrongly
     assert!(naive_wrong > 0);
 }
+
+#[test]
+fn contact_force_skips_far_pairs_without_changing_a_bit() {
+    // World::contact_force against the full expression `((c·Δ)/den)·pen` over random pairs
+    // near and far (around the 747k cut-off too), both denominators, margins down to 1e-20
+    // and 0, both signs of c and of zero: the same bits, so the far-pair shortcut is exact
+    let mut rng = chorus_rng::Rng::new(11);
+    let reference = |p: &WorldParams, a: &Entity, b: &Entity| {
+        let dx = a.pos[0] - b.pos[0];
+        let dy = a.pos[1] - b.pos[1];
+        let dist = (dx * dx + dy * dy).sqrt();
+        let pen = penetration(dist, a.size + b.size, p.contact_margin);
+        let den = match p.contact_denominator {
+            ContactDenominator::Dist => dist,
+            ContactDenominator::DistPlusEpsilon => dist + 1e-6,
+        };
+        [
+            ((p.contact_force * dx) / den) * pen,
+            ((p.contact_force * dy) / den) * pen,
+        ]
+    };
+    let (mut far, mut near) = (0, 0);
+    for case in 0..20_000 {
+        let mut p = if case % 2 == 0 {
+            WorldParams::mpe2()
+        } else {
+            WorldParams::thesis(WallRule::None)
+        };
+        p.contact_margin = match case % 7 {
+            0 => 1e-20,
+            1 => 0.0,
+            2 => rng.uniform(1e-4, 0.1),
+            _ => p.contact_margin,
+        };
+        if case % 5 == 0 {
+            p.contact_force = -p.contact_force;
+        }
+        let mut a = Entity::agent(rng.uniform(0.01, 0.3), 1.0);
+        let mut b = Entity::agent(rng.uniform(0.01, 0.3), 1.0);
+        a.pos = [rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5)];
+        let cut = a.size + b.size + 747.0 * p.contact_margin;
+        // a third of the pairs straddle the cut-off distance closely
+        let r = if case % 3 == 0 {
+            cut * (1.0 + rng.uniform(-1e-6, 1e-6))
+        } else {
+            rng.uniform(0.0, 3.0)
+        };
+        let th = rng.uniform(0.0, std::f64::consts::TAU);
+        b.pos = [a.pos[0] + r * th.cos(), a.pos[1] + r * th.sin()];
+        if case % 11 == 0 {
+            b.pos[1] = a.pos[1]; // dy = +0 or -0
+        }
+        let w = World::new(p, vec![a.clone(), b.clone()]);
+        let got = w.contact_force(0, 1).unwrap();
+        let want = reference(&p, &a, &b);
+        for k in 0..2 {
+            assert!(
+                got[k].to_bits() == want[k].to_bits() || (got[k].is_nan() && want[k].is_nan()),
+                "case {case}: {got:?} vs {want:?} (a {:?} b {:?} k {})",
+                a.pos,
+                b.pos,
+                p.contact_margin
+            );
+        }
+        if want == [0.0, 0.0] {
+            far += 1;
+        } else {
+            near += 1;
+        }
+    }
+    assert!(far > 5_000 && near > 5_000, "far {far} near {near}");
+}
