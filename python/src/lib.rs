@@ -649,11 +649,17 @@ fn read_actions(
         ($($t:ty),*) => {{
             $(
                 if let Ok(a) = arr.extract::<PyReadonlyArray2<$t>>() {
-                    for (k, &x) in a.as_array().iter().enumerate() {
+                    let view = a.as_array();
+                    // a C-contiguous array (the usual case) is read as one slice; the agent
+                    // of entry k is k mod n, counted rather than divided
+                    let mut agent = 0;
+                    let mut check = |k: usize, x: $t| -> PyResult<()> {
                         #[allow(unused_comparisons)]
                         let neg = x < 0;
-                        let agent = k % n;
-                        if neg || (x as u64) >= spec.n_actions[agent] as u64 {
+                        let a_k = agent;
+                        agent = if agent + 1 == n { 0 } else { agent + 1 };
+                        if neg || (x as u64) >= spec.n_actions[a_k] as u64 {
+                            let agent = a_k;
                             let msg = if neg {
                                 format!("{}: action of agent {agent}: invalid value: integer `{x}`, expected usize", spec.name)
                             } else {
@@ -668,6 +674,19 @@ fn read_actions(
                             return Err(PyValueError::new_err(format!("copy {}: {msg}", k / n)));
                         }
                         out[k] = x as usize;
+                        Ok(())
+                    };
+                    match view.as_slice() {
+                        Some(xs) => {
+                            for (k, &x) in xs.iter().enumerate() {
+                                check(k, x)?;
+                            }
+                        }
+                        None => {
+                            for (k, &x) in view.iter().enumerate() {
+                                check(k, x)?;
+                            }
+                        }
                     }
                     return Ok(());
                 }

@@ -90,3 +90,37 @@ def test_same_seed_same_batch_and_config():
     a.step(np.array([[0, 2]] * 4))
     np.testing.assert_array_equal(a.team_reward, np.full(4, -3.5, dtype=np.float32))
     assert a.terminated.all()
+
+
+def test_action_layouts_step_alike():
+    """A C-contiguous, a Fortran-ordered and a strided view of the same actions give the same
+    batch; a bad entry in any layout names its copy and agent."""
+    rng = np.random.default_rng(5)
+    acts = [random_actions(chorus.VecEnv("simple_spread", 7), rng) for _ in range(30)]
+    outs = []
+    for layout in ("c", "f", "strided", "int32"):
+        v = chorus.VecEnv("simple_spread", 7)
+        v.reset(seed=3)
+        for a in acts:
+            if layout == "f":
+                a = np.asfortranarray(a)
+                assert not a.flags.c_contiguous
+            elif layout == "strided":
+                wide = np.zeros((7, 2 * v.n_agents), dtype=a.dtype)
+                wide[:, ::2] = a
+                a = wide[:, ::2]
+                assert not a.flags.c_contiguous
+            elif layout == "int32":
+                a = a.astype(np.int32)
+            v.step(a)
+        outs.append((v.obs.copy(), v.rewards.copy(), v.episode_return.copy()))
+    for o in outs[1:]:
+        for x, y in zip(outs[0], o):
+            np.testing.assert_array_equal(x, y)
+    for layout in (np.ascontiguousarray, np.asfortranarray):
+        v = chorus.VecEnv("simple_spread", 7)
+        v.reset(seed=3)
+        bad = np.zeros((7, 3), dtype=np.int64)
+        bad[4, 2] = 5
+        with pytest.raises(ValueError, match="copy 4: .*agent 2"):
+            v.step(layout(bad))
