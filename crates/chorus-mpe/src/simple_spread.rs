@@ -112,7 +112,15 @@ impl SimpleSpread {
     }
 
     fn write_obs(&self, obs: &mut [f32]) {
-        let n = self.cfg.n_agents;
+        // the default N = 3 with the sizes known, so the row loops unroll
+        match self.cfg.n_agents {
+            3 => self.write_obs_n(obs, 3),
+            n => self.write_obs_n(obs, n),
+        }
+    }
+
+    #[inline(always)]
+    fn write_obs_n(&self, obs: &mut [f32], n: usize) {
         let stride = self.spec.obs_stride;
         let (agents, rest) = self.world.entities.split_at(n);
         let landmarks = &rest[..n];
@@ -138,7 +146,14 @@ impl SimpleSpread {
     }
 
     fn rewards(&self, rewards: &mut [f32]) -> f32 {
-        let n = self.cfg.n_agents;
+        match self.cfg.n_agents {
+            3 => self.rewards_n(rewards, 3),
+            n => self.rewards_n(rewards, n),
+        }
+    }
+
+    #[inline(always)]
+    fn rewards_n(&self, rewards: &mut [f32], n: usize) -> f32 {
         let es = &self.world.entities;
         // −Σ_l min_a dist: the square root of the least squared distance is the least
         // distance, bit for bit (sqrt is correctly rounded, hence monotone)

@@ -266,7 +266,15 @@ impl World {
     /// Advances one time step: action forces set since the last step, then pairwise contacts,
     /// then integration (with walls) in the configured order. Clears the action forces.
     pub fn step(&mut self) {
-        let n = self.entities.len();
+        // simple_spread's 6 bodies with the count known, so the pair loops unroll
+        match self.entities.len() {
+            6 => self.step_n(6),
+            n => self.step_n(n),
+        }
+    }
+
+    #[inline(always)]
+    fn step_n(&mut self, n: usize) {
         for a in 0..n {
             if !self.entities[a].collide {
                 continue;
