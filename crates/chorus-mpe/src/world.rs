@@ -404,14 +404,17 @@ pub fn dist_sq(a: [f64; 2], b: [f64; 2]) -> f64 {
     dx * dx + dy * dy
 }
 
-/// `d2.sqrt() < r` for `d2 ≥ 0` and `r > 0`, decided from `d2` against `r²` and taking the
+/// `d2.sqrt() < r`, decided from `d2` against `r²` and taking the
 /// square root only within a relative 10⁻¹² of the boundary, where `r²`'s rounding could
 /// decide it the wrong way. The answer is the one of `sqrt` itself (the MPE rules compare
 /// distances), at a multiply instead of a square root for nearly every pair.
 #[inline]
 pub fn closer_than(d2: f64, r: f64) -> bool {
     let r2 = r * r;
-    if d2 < r2 * (1.0 - 1e-12) {
+    if !(r > 0.0 && d2 >= 0.0) {
+        // r ≤ 0, a negative d2 or a NaN: r² says nothing here, the definition does
+        d2.sqrt() < r
+    } else if d2 < r2 * (1.0 - 1e-12) {
         true
     } else if d2 > r2 * (1.0 + 1e-12) {
         false

@@ -276,6 +276,19 @@ fn closer_than_agrees_with_the_square_root_at_the_boundary() {
         probe(0.0);
     }
     assert_eq!(cases, radii.len() * (129 + 12 + 1));
+    // radii at or below zero, negative or NaN squared distances: as sqrt decides
+    let odd = [
+        (0.01, -0.3),
+        (0.0, 0.0),
+        (0.0, -0.0),
+        (-0.0, 0.3),
+        (-0.01, 0.3),
+        (0.01, f64::NAN),
+        (f64::NAN, 0.3),
+    ];
+    for (d2, r) in odd {
+        assert_eq!(closer_than(d2, r), d2.sqrt() < r, "d2 {d2} r {r}");
+    }
     // the probes reach cases where the rounded r² alone answers wrongly
     assert!(naive_wrong > 0);
 }
