@@ -649,43 +649,26 @@ fn read_actions(
         ($($t:ty),*) => {{
             $(
                 if let Ok(a) = arr.extract::<PyReadonlyArray2<$t>>() {
-                    let view = a.as_array();
-                    // a C-contiguous array (the usual case) is read as one slice; the agent
-                    // of entry k is k mod n, counted rather than divided
-                    let mut agent = 0;
-                    let mut check = |k: usize, x: $t| -> PyResult<()> {
-                        #[allow(unused_comparisons)]
-                        let neg = x < 0;
-                        let a_k = agent;
-                        agent = if agent + 1 == n { 0 } else { agent + 1 };
-                        if neg || (x as u64) >= spec.n_actions[a_k] as u64 {
-                            let agent = a_k;
-                            let msg = if neg {
-                                format!("{}: action of agent {agent}: invalid value: integer `{x}`, expected usize", spec.name)
-                            } else {
-                                EnvError::ActionOutOfRange {
-                                    env: spec.name.clone(),
-                                    agent,
-                                    action: x as usize,
-                                    n_actions: spec.n_actions[agent],
-                                }
-                                .to_string()
-                            };
-                            return Err(PyValueError::new_err(format!("copy {}: {msg}", k / n)));
-                        }
-                        out[k] = x as usize;
-                        Ok(())
-                    };
-                    match view.as_slice() {
-                        Some(xs) => {
-                            for (k, &x) in xs.iter().enumerate() {
-                                check(k, x)?;
+                    // row by row, the agent from the position in the row (no division)
+                    for (copy, row) in a.as_array().rows().into_iter().enumerate() {
+                        for (agent, &x) in row.iter().enumerate() {
+                            #[allow(unused_comparisons)]
+                            let neg = x < 0;
+                            if neg || (x as u64) >= spec.n_actions[agent] as u64 {
+                                let msg = if neg {
+                                    format!("{}: action of agent {agent}: invalid value: integer `{x}`, expected usize", spec.name)
+                                } else {
+                                    EnvError::ActionOutOfRange {
+                                        env: spec.name.clone(),
+                                        agent,
+                                        action: x as usize,
+                                        n_actions: spec.n_actions[agent],
+                                    }
+                                    .to_string()
+                                };
+                                return Err(PyValueError::new_err(format!("copy {copy}: {msg}")));
                             }
-                        }
-                        None => {
-                            for (k, &x) in view.iter().enumerate() {
-                                check(k, x)?;
-                            }
+                            out[copy * n + agent] = x as usize;
                         }
                     }
                     return Ok(());

@@ -345,13 +345,14 @@ fn contact(p: &WorldParams, a: &Entity, b: &Entity) -> [f64; 2] {
     let dy = a.pos[1] - b.pos[1];
     let d2 = dx * dx + dy * dy;
     let (c, k) = (p.contact_force, p.contact_margin);
-    let far = (a.size + b.size) + 747.0 * k;
+    let dist_min = a.size + b.size;
+    let far = dist_min + 747.0 * k;
     let (cx, cy) = (c * dx, c * dy);
     if far > 0.0 && d2 > far * far && k > 1e-9 * far && cx.is_finite() && cy.is_finite() {
         return [0.0f64.copysign(cx), 0.0f64.copysign(cy)];
     }
     let dist = d2.sqrt();
-    let pen = penetration(dist, a.size + b.size, p.contact_margin);
+    let pen = penetration(dist, dist_min, k);
     let den = match p.contact_denominator {
         ContactDenominator::Dist => dist,
         ContactDenominator::DistPlusEpsilon => dist + 1e-6,

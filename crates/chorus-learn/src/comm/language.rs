@@ -21,6 +21,7 @@ use std::ops::Range;
 
 use chorus_nn::layers::{Embedding, Gru, LayerNorm, Linear, LnMlp, WeightInit};
 use chorus_nn::optim::AdamConfig;
+use chorus_nn::tape::gumbel_noise;
 use chorus_nn::{Act, Ids, ParamId, Params, Tape, Var};
 use chorus_rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -141,7 +142,6 @@ thread_local! {
     static F32_SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
-/// Stores the ids `f(0), …, f(n − 1)` on the tape.
 /// How [`LanguageModel::greedy`] picks each token.
 enum Decode<'r> {
     /// The argmax over the whole vocabulary; a sentence ends at its first EOS.
@@ -152,6 +152,7 @@ enum Decode<'r> {
     SampledWords(&'r mut Rng),
 }
 
+/// Stores the ids `f(0), …, f(n − 1)` on the tape.
 fn push_ids(t: &mut Tape, n: usize, f: impl FnMut(usize) -> u32) -> Ids {
     ID_SCRATCH.with(|s| {
         let mut s = s.borrow_mut();
@@ -428,9 +429,9 @@ impl LanguageModel {
         self.greedy(p, tape, context, max_len, Decode::Free, out);
     }
 
-    /// The greedy decoder of [`LanguageModel::generate`] (`words = false`) and
-    /// [`LanguageModel::generate_words`] (`words = true`: `<SOS>`/`<EOS>` masked, `l − 1`
-    /// words, then EOS).
+    /// The decoder of [`LanguageModel::generate`] ([`Decode::Free`]),
+    /// [`LanguageModel::generate_words`] ([`Decode::Words`]: `<SOS>`/`<EOS>` masked, `l − 1`
+    /// words, then EOS) and [`LanguageModel::sample_words`] ([`Decode::SampledWords`]).
     fn greedy(
         &self,
         p: &Params,
@@ -473,10 +474,7 @@ impl LanguageModel {
                 let g = F32_SCRATCH.with(|g| {
                     let mut g = g.borrow_mut();
                     g.clear();
-                    g.extend((0..b * self.vocab).map(|_| {
-                        let u = rng.f64().max(1e-300);
-                        -(-(u.ln())).ln() as f32
-                    }));
+                    g.extend((0..b * self.vocab).map(|_| gumbel_noise(rng) as f32));
                     t.input(&g, &[b, self.vocab])
                 });
                 logits = t.add(logits, g);
@@ -792,7 +790,6 @@ fn temperature(t: &mut Tape, w: Var, b: Option<Var>, h: Var) -> Var {
 /// `Gumbel(logits[i])` truncated below it, `−ln(e^{−M} + E·e^{−logits[i]})` with `E ~ Exp(1)`
 /// (computed in log space, so masked logits of −10⁴ stay finite).
 pub fn posterior_gumbel(logits: &[f32], k: usize, rng: &mut Rng, g: &mut [f32]) {
-    let gumbel = |rng: &mut Rng| -(-(rng.f64().max(1e-300).ln())).ln();
     let mx = logits
         .iter()
         .fold(f64::NEG_INFINITY, |a, &x| a.max(x as f64));
@@ -802,7 +799,7 @@ pub fn posterior_gumbel(logits: &[f32], k: usize, rng: &mut Rng, g: &mut [f32]) 
             .map(|&x| (x as f64 - mx).exp())
             .sum::<f64>()
             .ln();
-    let top = lse + gumbel(rng);
+    let top = lse + gumbel_noise(rng);
     for (i, (&th, gi)) in logits.iter().zip(g.iter_mut()).enumerate() {
         let th = th as f64;
         let x = if i == k {

@@ -5,6 +5,14 @@ use super::softmax::softmax_row;
 use super::{Op, Tape, Var};
 use chorus_rng::Rng;
 
+/// One standard Gumbel draw, `−ln(−ln u)` with `u` uniform in (0, 1) (clamped away from 0):
+/// the noise [`Tape::gumbel_softmax`] adds, for callers that need the same draws elsewhere.
+#[inline]
+pub fn gumbel_noise(rng: &mut Rng) -> f64 {
+    let u = rng.f64().max(1e-300);
+    -(-(u.ln())).ln()
+}
+
 impl Tape {
     /// Straight-through hard Gumbel-softmax (PyTorch `gumbel_softmax(hard=True)`): the value is
     /// the one-hot argmax of `softmax((logits + g) / τ)` with Gumbel noise `g` drawn from `rng`;
@@ -19,10 +27,7 @@ impl Tape {
         hard: bool,
         rng: &mut Rng,
     ) -> Var {
-        self.gumbel_softmax_from(logits, tau, tau_c, hard, |_| {
-            let u = rng.f64().max(1e-300);
-            -(-(u.ln())).ln()
-        })
+        self.gumbel_softmax_from(logits, tau, tau_c, hard, |_| gumbel_noise(rng))
     }
 
     /// [`Tape::gumbel_softmax`] with the caller's noise `noise[k]` for entry `k` of `logits`

@@ -38,6 +38,7 @@
 
 mod elementwise;
 mod gumbel;
+pub use gumbel::gumbel_noise;
 mod leaf;
 mod linalg;
 mod loss;
