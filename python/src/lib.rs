@@ -618,6 +618,55 @@ unsafe fn view<'py, T: Element, const N: usize>(
     arr
 }
 
+/// Copies validated actions (`0 <= x < limits[agent]`) row by row into `out`, or returns the
+/// copy, agent and value of the first one out of range: the hot loop only compares, the caller
+/// words the error. A C-contiguous array (what NumPy makes unless sliced) is read as one slice:
+/// ndarray's strided iterators cost several times more per element.
+fn convert_actions<T>(
+    actions: ArrayView2<'_, T>,
+    limits: &[usize],
+    out: &mut [usize],
+) -> Result<(), (usize, usize, i128)>
+where
+    T: Copy + TryInto<usize> + Into<i128>,
+{
+    let n = limits.len();
+    let out = out.chunks_exact_mut(n).enumerate();
+    match actions.as_slice() {
+        Some(xs) => {
+            for (xs, (copy, out)) in xs.chunks_exact(n).zip(out) {
+                convert_row(copy, xs.iter().copied(), limits, out)?;
+            }
+        }
+        None => {
+            for (row, (copy, out)) in actions.rows().into_iter().zip(out) {
+                convert_row(copy, row.iter().copied(), limits, out)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// One copy's row of [`convert_actions`].
+#[inline(always)]
+fn convert_row<T>(
+    copy: usize,
+    row: impl Iterator<Item = T>,
+    limits: &[usize],
+    out: &mut [usize],
+) -> Result<(), (usize, usize, i128)>
+where
+    T: Copy + TryInto<usize> + Into<i128>,
+{
+    for (agent, ((x, o), &limit)) in row.zip(out).zip(limits).enumerate() {
+        match x.try_into() {
+            Ok(v) if v < limit => *o = v,
+            _ => return Err((copy, agent, x.into())),
+        }
+    }
+    Ok(())
+}
+
 /// Reads an integer NumPy array (any integer dtype; lists go through `numpy.asarray`) of shape
 /// `[B, n]` into `out`, validating every action.
 fn read_actions(
@@ -649,27 +698,19 @@ fn read_actions(
         ($($t:ty),*) => {{
             $(
                 if let Ok(a) = arr.extract::<PyReadonlyArray2<$t>>() {
-                    // row by row, the agent from the position in the row (no division)
-                    for (copy, row) in a.as_array().rows().into_iter().enumerate() {
-                        for (agent, &x) in row.iter().enumerate() {
-                            #[allow(unused_comparisons)]
-                            let neg = x < 0;
-                            if neg || (x as u64) >= spec.n_actions[agent] as u64 {
-                                let msg = if neg {
-                                    format!("{}: action of agent {agent}: invalid value: integer `{x}`, expected usize", spec.name)
-                                } else {
-                                    EnvError::ActionOutOfRange {
-                                        env: spec.name.clone(),
-                                        agent,
-                                        action: x as usize,
-                                        n_actions: spec.n_actions[agent],
-                                    }
-                                    .to_string()
-                                };
-                                return Err(PyValueError::new_err(format!("copy {copy}: {msg}")));
+                    if let Err((copy, agent, x)) = convert_actions(a.as_array(), &spec.n_actions, out) {
+                        let msg = if x < 0 {
+                            format!("{}: action of agent {agent}: invalid value: integer `{x}`, expected usize", spec.name)
+                        } else {
+                            EnvError::ActionOutOfRange {
+                                env: spec.name.clone(),
+                                agent,
+                                action: usize::try_from(x).unwrap_or(usize::MAX),
+                                n_actions: spec.n_actions[agent],
                             }
-                            out[copy * n + agent] = x as usize;
-                        }
+                            .to_string()
+                        };
+                        return Err(PyValueError::new_err(format!("copy {copy}: {msg}")));
                     }
                     return Ok(());
                 }

@@ -121,11 +121,13 @@ impl SimpleSpread {
 
     #[inline(always)]
     fn write_obs_n(&self, obs: &mut [f32], n: usize) {
-        let stride = self.spec.obs_stride;
+        // the spec's stride, 6n, spelled out so that with n known every row bound is too
+        let stride = 6 * n;
+        debug_assert_eq!(stride, self.spec.obs_stride);
         let (agents, rest) = self.world.entities.split_at(n);
         let landmarks = &rest[..n];
         // [vel, pos, landmarks − pos, other agents − pos, zero comm], sliced once per row
-        for (i, row) in obs.chunks_exact_mut(stride).take(n).enumerate() {
+        for (i, row) in obs[..n * stride].chunks_exact_mut(stride).enumerate() {
             let me = &agents[i];
             let [px, py] = me.pos;
             let (own, row) = row.split_at_mut(4);
@@ -145,10 +147,27 @@ impl SimpleSpread {
         }
     }
 
-    fn rewards(&self, rewards: &mut [f32]) -> f32 {
-        match self.cfg.n_agents {
-            3 => self.rewards_n(rewards, 3),
-            n => self.rewards_n(rewards, n),
+    /// [`Env::step`] for `n` agents, inlined into a copy with `n = 3` known.
+    #[inline(always)]
+    fn step_n(
+        &mut self,
+        actions: &[usize],
+        obs: &mut [f32],
+        rewards: &mut [f32],
+        n: usize,
+    ) -> StepOutcome {
+        for (i, &a) in actions.iter().enumerate().take(n) {
+            let f = ActionConvention::Mpe2.force(a, SENSITIVITY);
+            self.world.set_action_force(i, f);
+        }
+        self.world.step();
+        self.step += 1;
+        self.write_obs_n(obs, n);
+        let team = self.rewards_n(rewards, n);
+        StepOutcome {
+            team_reward: team,
+            terminated: false,
+            truncated: self.step >= self.cfg.max_cycles,
         }
     }
 
@@ -207,18 +226,9 @@ impl Env for SimpleSpread {
     }
 
     fn step(&mut self, actions: &[usize], obs: &mut [f32], rewards: &mut [f32]) -> StepOutcome {
-        for (i, &a) in actions.iter().enumerate().take(self.cfg.n_agents) {
-            let f = ActionConvention::Mpe2.force(a, SENSITIVITY);
-            self.world.set_action_force(i, f);
-        }
-        self.world.step();
-        self.step += 1;
-        self.write_obs(obs);
-        let team = self.rewards(rewards);
-        StepOutcome {
-            team_reward: team,
-            terminated: false,
-            truncated: self.step >= self.cfg.max_cycles,
+        match self.cfg.n_agents {
+            3 => self.step_n(actions, obs, rewards, 3),
+            n => self.step_n(actions, obs, rewards, n),
         }
     }
 

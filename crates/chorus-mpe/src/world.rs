@@ -265,11 +265,81 @@ impl World {
 
     /// Advances one time step: action forces set since the last step, then pairwise contacts,
     /// then integration (with walls) in the configured order. Clears the action forces.
+    ///
+    /// Worlds of three free agents (movable, colliding, no speed limit) followed by inert
+    /// bodies (neither movable nor colliding) without walls, `simple_spread`'s layout, take a
+    /// loop specialised to it; its results equal [`World::step_general`]'s bit for bit
+    /// (`tests/physics.rs` compares the two on random worlds).
     pub fn step(&mut self) {
+        if self.free_agents() == Some(3) {
+            return self.step_free_agents::<3>();
+        }
+        self.step_general();
+    }
+
+    /// [`World::step`] through the loop that serves every layout, without the specialised one.
+    pub fn step_general(&mut self) {
         // simple_spread's 6 bodies with the count known, so the pair loops unroll
         match self.entities.len() {
             6 => self.step_n(6),
             n => self.step_n(n),
+        }
+    }
+
+    /// `Some(k)` when the world is `k ≥ 2` free agents (movable, colliding, no speed limit)
+    /// followed only by inert bodies, and has no walls: then every agent has a force each step
+    /// (at least one contact pair touches it) and nothing else moves or pushes.
+    #[inline]
+    fn free_agents(&self) -> Option<usize> {
+        if self.params.walls != WallRule::None {
+            return None;
+        }
+        let es = &self.entities;
+        let k = es
+            .iter()
+            .take_while(|e| e.movable && e.collide && e.max_speed.is_none())
+            .count();
+        (k >= 2 && es[k..].iter().all(|e| !e.movable && !e.collide)).then_some(k)
+    }
+
+    /// `step_n` for `K` free agents and inert bodies: the same expressions in the same order,
+    /// without the per-body flag tests (the layout was checked by `free_agents`).
+    #[inline(always)]
+    fn step_free_agents<const K: usize>(&mut self) {
+        let p = self.params;
+        let keep = 1.0 - p.damping;
+        let agents = &mut self.entities[..K];
+        let mut f: [[f64; 2]; K] = self.forces[..K].try_into().expect("K forces");
+        for a in 0..K {
+            for b in a + 1..K {
+                let c = contact(&p, &agents[a], &agents[b]);
+                f[a][0] += c[0];
+                f[a][1] += c[1];
+                f[b][0] += -c[0];
+                f[b][1] += -c[1];
+            }
+        }
+        for (e, f) in agents.iter_mut().zip(&f) {
+            if p.integration == Integration::Mpe2 {
+                e.pos[0] += e.vel[0] * p.dt;
+                e.pos[1] += e.vel[1] * p.dt;
+            }
+            e.vel[0] *= keep;
+            e.vel[1] *= keep;
+            e.vel[0] += (f[0] / e.mass) * p.dt;
+            e.vel[1] += (f[1] / e.mass) * p.dt;
+            if p.integration == Integration::Original {
+                e.pos[0] += e.vel[0] * p.dt;
+                e.pos[1] += e.vel[1] * p.dt;
+            }
+        }
+        self.forces[..K].fill([0.0; 2]);
+        self.has_force[..K].fill(false);
+        // inert bodies never receive a force (set_action_force and the contacts skip them);
+        // one made inert after receiving one is cleared as `step_n` would
+        if self.has_force[K..].contains(&true) {
+            self.forces[K..].fill([0.0; 2]);
+            self.has_force[K..].fill(false);
         }
     }
 

@@ -364,3 +364,77 @@ fn contact_force_skips_far_pairs_without_changing_a_bit() {
     }
     assert!(far > 5_000 && near > 5_000, "far {far} near {near}");
 }
+
+/// Every position and velocity bit of two worlds (NaNs equal to NaNs: coincident colliders
+/// under `Δ/dist` make them, and both paths must make the same ones).
+fn same_bits(a: &World, b: &World) -> bool {
+    let eq = |x: f64, y: f64| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan());
+    a.entities
+        .iter()
+        .zip(&b.entities)
+        .all(|(p, q)| (0..2).all(|k| eq(p.pos[k], q.pos[k]) && eq(p.vel[k], q.vel[k])))
+}
+
+#[test]
+fn free_agent_step_equals_the_general_step_bit_for_bit() {
+    // World::step takes a specialised loop for three free agents followed by inert bodies
+    // without walls (simple_spread's layout); World::step_general is the loop every layout
+    // takes. 3000 random worlds (both integration orders, both denominators, 0-3 landmarks,
+    // agents overlapping, coincident or apart, steps with and without actions, -0.0
+    // velocities) stepped 30 times each must give the same bits
+    let mut rng = chorus_rng::Rng::new(21);
+    for case in 0..3000 {
+        let mut p = if case % 2 == 0 {
+            WorldParams::mpe2()
+        } else {
+            WorldParams::thesis(WallRule::None)
+        };
+        if case % 3 == 0 {
+            p.damping = rng.uniform(0.0, 1.0);
+        }
+        let mut es = Vec::new();
+        for i in 0..3 {
+            let mut a = Entity::agent(rng.uniform(0.05, 0.3), rng.uniform(0.5, 2.0));
+            let spread = if case % 4 == 0 { 0.2 } else { 1.0 };
+            a.pos = [rng.uniform(-spread, spread), rng.uniform(-spread, spread)];
+            a.vel = [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)];
+            if case % 5 == 0 {
+                a.vel = [-0.0, -0.0];
+            }
+            if case % 97 == 0 && i == 2 {
+                a.pos = es.first().map_or(a.pos, |e: &Entity| e.pos); // coincident with agent 0
+            }
+            es.push(a);
+        }
+        for _ in 0..case % 4 {
+            let mut l = Entity::landmark(0.05);
+            l.pos = [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)];
+            es.push(l);
+        }
+        let mut fast = World::new(p, es);
+        let mut general = fast.clone();
+        for t in 0..30 {
+            if (case + t) % 7 != 0 {
+                for i in 0..3 {
+                    let f = ActionConvention::Mpe2.force(rng.index(5), 5.0);
+                    fast.set_action_force(i, f);
+                    general.set_action_force(i, f);
+                }
+            }
+            fast.step();
+            general.step_general();
+            assert!(same_bits(&fast, &general), "case {case} step {t}");
+        }
+    }
+    // the comparison sees a difference of one damping constant in one step
+    let mut a = World::new(WorldParams::mpe2(), vec![Entity::agent(0.15, 1.0); 3]);
+    for (i, e) in a.entities.iter_mut().enumerate() {
+        e.pos = [i as f64 * 0.2, 0.0];
+        e.vel = [0.5, -0.25];
+    }
+    let mut b = a.clone();
+    b.params.damping = 0.25 + 1e-12;
+    a.step();
+    b.step_general();
+    assert!(!same_bits(&a, &b));
+}
