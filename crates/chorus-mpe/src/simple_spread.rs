@@ -134,14 +134,12 @@ impl SimpleSpread {
             own.copy_from_slice(&[me.vel[0] as f32, me.vel[1] as f32, px as f32, py as f32]);
             let (marks, row) = row.split_at_mut(2 * n);
             for (c, l) in marks.chunks_exact_mut(2).zip(landmarks) {
-                c[0] = (l.pos[0] - px) as f32;
-                c[1] = (l.pos[1] - py) as f32;
+                c.copy_from_slice(&relative(l.pos, me.pos));
             }
             let (others, row) = row.split_at_mut(2 * (n - 1));
             let seen = agents[..i].iter().chain(&agents[i + 1..]);
             for (c, o) in others.chunks_exact_mut(2).zip(seen) {
-                c[0] = (o.pos[0] - px) as f32;
-                c[1] = (o.pos[1] - py) as f32;
+                c.copy_from_slice(&relative(o.pos, me.pos));
             }
             row[..DIM_C * (n - 1)].fill(0.0);
         }
@@ -208,6 +206,12 @@ impl SimpleSpread {
         }
         (sum / n as f64) as f32
     }
+}
+
+/// `b − a` cast to `f32`, both coordinates in one expression so that they vectorise together.
+#[inline(always)]
+fn relative(b: [f64; 2], a: [f64; 2]) -> [f32; 2] {
+    [(b[0] - a[0]) as f32, (b[1] - a[1]) as f32]
 }
 
 impl Env for SimpleSpread {
