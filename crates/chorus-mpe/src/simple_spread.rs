@@ -86,7 +86,7 @@ impl SimpleSpread {
         for _ in 0..n {
             entities.push(Entity::landmark(LANDMARK_SIZE));
         }
-        let mut spec = EnvSpec::uniform(NAME, n, 6 * n, 5, cfg.max_cycles);
+        let mut spec = EnvSpec::uniform(NAME, n, obs_dim(n), 5, cfg.max_cycles);
         spec.per_agent_rewards = true;
         spec.action_names = ["noop", "left", "right", "down", "up"]
             .iter()
@@ -121,8 +121,8 @@ impl SimpleSpread {
 
     #[inline(always)]
     fn write_obs_n(&self, obs: &mut [f32], n: usize) {
-        // the spec's stride, 6n, spelled out so that with n known every row bound is too
-        let stride = 6 * n;
+        // the spec's stride from n, so that with n known every row bound is too
+        let stride = obs_dim(n);
         debug_assert_eq!(stride, self.spec.obs_stride);
         let (agents, rest) = self.world.entities.split_at(n);
         let landmarks = &rest[..n];
@@ -206,6 +206,13 @@ impl SimpleSpread {
         }
         (sum / n as f64) as f32
     }
+}
+
+/// Observation length of one agent among `n`: velocity, position, `n` landmarks, `n − 1` other
+/// agents and their `n − 1` two-value communication states.
+#[inline(always)]
+fn obs_dim(n: usize) -> usize {
+    6 * n
 }
 
 /// `b − a` cast to `f32`, both coordinates in one expression so that they vectorise together.

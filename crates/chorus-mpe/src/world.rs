@@ -321,16 +321,14 @@ impl World {
         }
         for (e, f) in agents.iter_mut().zip(&f) {
             if p.integration == Integration::Mpe2 {
-                e.pos[0] += e.vel[0] * p.dt;
-                e.pos[1] += e.vel[1] * p.dt;
+                advance(e, &p);
             }
             e.vel[0] *= keep;
             e.vel[1] *= keep;
             e.vel[0] += (f[0] / e.mass) * p.dt;
             e.vel[1] += (f[1] / e.mass) * p.dt;
             if p.integration == Integration::Original {
-                e.pos[0] += e.vel[0] * p.dt;
-                e.pos[1] += e.vel[1] * p.dt;
+                advance(e, &p);
             }
         }
         self.forces[..K].fill([0.0; 2]);
