@@ -300,6 +300,21 @@ fn bad_input_is_one_line_and_non_zero() {
         o,
     ]);
     assert!(e.contains("thesis-9x9"), "{e}");
+    let e = fails(&[
+        "env",
+        "render",
+        "climbing_grid",
+        "--preset",
+        "2a-c7",
+        "--out",
+        d.join("h.png").to_str().unwrap(),
+    ]);
+    assert!(e.contains("unknown climbing_grid preset '2a-c7'"), "{e}");
+    // the I/O cause is named once, not once by our message and again by the chain
+    let missing = d.join("missing.toml");
+    let e = fails(&["train", missing.to_str().unwrap()]);
+    assert!(e.contains("missing.toml"), "{e}");
+    assert_eq!(e.matches("os error 2").count(), 1, "{e}");
     let bad = write(&d, "bad.json", "[[0, 1");
     let e = fails(&["env", "rollout", "penalty", "--actions", &bad, "--out", o]);
     assert!(e.contains("not valid") && e.contains("bad.json"), "{e}");

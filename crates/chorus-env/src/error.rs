@@ -46,7 +46,7 @@ pub enum EnvError {
     /// No environment or preset of that name.
     #[error("unknown {kind} '{name}'; known: {known}")]
     Unknown {
-        kind: &'static str,
+        kind: String,
         name: String,
         known: String,
     },

@@ -25,7 +25,8 @@
 //! `0 = +1`, `1 = −1`, `2 = stay`, clamped to `[0, D−1]`, as the thesis describes ("move in one
 //! direction or the other, or stay in position"). The authors' training loop passed one-hot
 //! vectors and read only their first element, so as trained index 0 meant −1 and indices 1 and 2
-//! both meant +1: "stay" was lost to a bug (seed-code §1.1, §5.1). We implement the intended game.
+//! both meant +1: "stay" was lost to a bug (seed-code §1.1, §5.1). We implement the intended game;
+//! `authors_actions = true` plays the game as their loop did (for comparisons with their runs).
 //!
 //! ## Episode, observations, state
 //! Starts are uniform and independent per agent (agents may share a cell). Each episode lasts
@@ -62,6 +63,11 @@ pub struct ClimbingGridConfig {
     pub r_plus: f64,
     /// Height of the plateau, `R−`.
     pub r_minus: f64,
+    /// The game as the authors' training loop played it (seed-code §1.1): index 0 moves −1,
+    /// indices 1 and 2 both move +1, so there is no "stay" and uniformly random actions drift
+    /// by +1/3 cell per step, away from the spike (low cells) towards the plateau. Off by
+    /// default: the thesis' game has the three actions it describes.
+    pub authors_actions: bool,
 }
 
 impl Default for ClimbingGridConfig {
@@ -73,6 +79,7 @@ impl Default for ClimbingGridConfig {
             c_minus: 0.08,
             r_plus: 12.0,
             r_minus: 0.0,
+            authors_actions: false,
         }
     }
 }
@@ -100,7 +107,7 @@ impl ClimbingGridConfig {
             "4a-c0.9" => (4, 0.9),
             _ => {
                 return Err(EnvError::Unknown {
-                    kind: "climbing_grid preset",
+                    kind: "climbing_grid preset".into(),
                     name: name.to_string(),
                     known: CLIMBING_PRESETS.join(", "),
                 })
@@ -201,7 +208,12 @@ impl ClimbingGrid {
         let spike_x: Vec<f64> = spike.iter().map(|&p| p as f64 * unit).collect();
         let plateau_x: Vec<f64> = spike_x.iter().map(|&x| 10.0 - x).collect();
         let mut spec = EnvSpec::uniform(NAME, n, d, 3, d);
-        spec.action_names = ["+1", "-1", "stay"].iter().map(|s| s.to_string()).collect();
+        let names = if cfg.authors_actions {
+            ["-1", "+1", "+1"]
+        } else {
+            ["+1", "-1", "stay"]
+        };
+        spec.action_names = names.iter().map(|s| s.to_string()).collect();
         Ok(Self {
             cfg,
             spec,
@@ -377,7 +389,10 @@ impl Env for ClimbingGrid {
 
     fn step(&mut self, actions: &[usize], obs: &mut [f32], rewards: &mut [f32]) -> StepOutcome {
         let last = self.cfg.d - 1;
+        let authors = self.cfg.authors_actions;
         for (p, &a) in self.pos.iter_mut().zip(actions) {
+            // the authors' loop read the first element of the one-hot action as the index
+            let a = if authors { (a == 0) as usize } else { a };
             match a {
                 0 => *p = (*p + 1).min(last),
                 1 => *p = p.saturating_sub(1),
@@ -537,6 +552,28 @@ mod tests {
         assert_eq!(g4.reward_at(&[30, 32, 34, 32]), 0.0);
         // Agent 0 one cell off: 12 - 0.9 * 0.0625 = 11.94375.
         assert!((g4.reward_at(&[11, 8, 6, 8]) - 11.94375).abs() < 1e-5);
+    }
+
+    #[test]
+    fn authors_actions_move_as_their_training_loop_did() {
+        let mut g = ClimbingGrid::new(ClimbingGridConfig {
+            authors_actions: true,
+            ..ClimbingGridConfig::default()
+        })
+        .unwrap();
+        let mut obs = vec![0.0; 80];
+        let mut rew = [0.0; 2];
+        g.reset_to_json(&serde_json::json!({"agents": [5, 5]}), 0, &mut obs)
+            .unwrap();
+        g.step(&[0, 1], &mut obs, &mut rew);
+        assert_eq!(g.positions(), &[4, 6]);
+        g.step(&[2, 0], &mut obs, &mut rew);
+        assert_eq!(g.positions(), &[5, 5]);
+        assert_eq!(g.spec().action_names, ["-1", "+1", "+1"]);
+        g.reset_to_json(&serde_json::json!({"agents": [0, 39]}), 0, &mut obs)
+            .unwrap();
+        g.step(&[0, 2], &mut obs, &mut rew);
+        assert_eq!(g.positions(), &[0, 39]);
     }
 
     #[test]

@@ -142,7 +142,7 @@ impl PredatorPreyConfig {
             "magym-7x7" => (7, 4, 2, ObsVariant::Magym),
             _ => {
                 return Err(EnvError::Unknown {
-                    kind: "predator_prey preset",
+                    kind: "predator_prey preset".into(),
                     name: name.to_string(),
                     known: PREDATOR_PREY_PRESETS.join(", "),
                 })

@@ -73,7 +73,7 @@ pub fn make(
         "box_pushing" => Box::new(BoxPushing::new(cfg(name, config)?)?),
         _ => {
             return Err(chorus_env::EnvError::Unknown {
-                kind: "environment",
+                kind: "environment".into(),
                 name: name.to_string(),
                 known: SCENARIOS.join(", "),
             })

@@ -217,7 +217,7 @@ fn entry(name: &str) -> Result<&'static Entry, EnvError> {
         .iter()
         .find(|e| e.name == name)
         .ok_or_else(|| EnvError::Unknown {
-            kind: "environment",
+            kind: "environment".into(),
             name: name.to_string(),
             known: names().join(", "),
         })
@@ -231,8 +231,8 @@ fn preset_of(e: &'static Entry, preset: Option<&str>) -> Result<&'static Preset,
             .iter()
             .find(|q| q.name == p)
             .ok_or_else(|| EnvError::Unknown {
-                kind: "preset",
-                name: format!("{} (of {})", p, e.name),
+                kind: format!("{} preset", e.name),
+                name: p.to_string(),
                 known: e
                     .presets
                     .iter()
