@@ -101,9 +101,10 @@ fn caption_clip_and_encoder_gradients_check() {
     // broadcasts for CLIP and a second batch for a plain encoder loss
     let bc: [u32; B * L] = [2, 4, 1, 0, 0, 1, 0, 0, 0, 0, 5, 6, 7, 2, 1];
     let bc_len = [3, 1, 5];
-    let other: [u32; 2 * 4] = [3, 1, 0, 0, 6, 2, 7, 1];
-    let other_len = [2, 4];
-    let w_other = randn(2 * C, &mut rng);
+    // (with a repeated sentence: the grouped encoder encodes it once and adds its gradients)
+    let other: [u32; 3 * 4] = [3, 1, 0, 0, 6, 2, 7, 1, 3, 1, 0, 0];
+    let other_len = [2, 4, 2];
+    let w_other = randn(3 * C, &mut rng);
     let report = check(
         &mut p,
         GradCheck {
@@ -260,6 +261,68 @@ fn rollout_word_sampling_matches_the_straight_through_samples() {
 }
 
 // ------------------------------------------------------------------ 2. padding invariance
+
+#[test]
+fn grouped_encoder_equals_the_padded_one() {
+    const L: usize = 9;
+    const B: usize = 80;
+    let lc = cfg(4, 7);
+    let mut p = Params::new();
+    let m = model(&mut p, 5, 6, &lc, 8);
+    let mut rng = Rng::new(21);
+    // sentences over 3 words, half of them short so that many repeat, garbage past each EOS
+    let mut tokens = vec![0u32; B * L];
+    let mut lengths = vec![0usize; B];
+    for b in 0..B {
+        let n = 1 + if rng.below(2) == 0 {
+            rng.below(3)
+        } else {
+            rng.below(L as u64)
+        } as usize;
+        lengths[b] = n;
+        for k in 0..L {
+            tokens[b * L + k] = 2 + rng.below(3) as u32;
+        }
+        tokens[b * L + n - 1] = 1;
+    }
+    let distinct: std::collections::HashSet<&[u32]> =
+        (0..B).map(|b| &tokens[b * L..b * L + lengths[b]]).collect();
+    assert!(distinct.len() <= B * 3 / 4, "{} distinct", distinct.len());
+    assert!(lengths.iter().any(|&n| n >= 7), "some long sentences");
+    let w = randn(B * 5, &mut rng);
+    let run = |grouped: bool, p: &mut Params| {
+        let mut t = Tape::new();
+        let v = if grouped {
+            m.encode_ids(&mut t, p, &tokens, &lengths, L)
+        } else {
+            m.encode_ids_padded(&mut t, p, &tokens, &lengths, L)
+        };
+        let value = t.value(v).to_vec();
+        let loss = weighted_sum(&mut t, v, &w);
+        p.zero_grad();
+        t.backward(loss, p);
+        (value, p.grad.clone())
+    };
+    let (va, ga) = run(true, &mut p);
+    let (vb, gb) = run(false, &mut p);
+    assert_eq!(va.len(), B * 5);
+    for (k, (x, y)) in va.iter().zip(&vb).enumerate() {
+        assert!((x - y).abs() <= 1e-5, "value {k}: {x} vs {y}");
+    }
+    let mut nonzero = 0;
+    for (k, (x, y)) in ga.iter().zip(&gb).enumerate() {
+        assert!(
+            (x - y).abs() <= 1e-4 * (1.0 + y.abs()),
+            "grad {k}: {x} vs {y}"
+        );
+        nonzero += usize::from(*y != 0.0);
+    }
+    assert!(
+        nonzero > ga.len() / 4,
+        "{nonzero} of {} gradients",
+        ga.len()
+    );
+}
 
 #[test]
 fn encoding_ignores_padding() {

@@ -266,9 +266,24 @@ fn concat_slice_views_and_gathers() {
         let both = t.concat(&[q, sl]);
         let l1 = lin_loss(t, both);
         let l2 = t.mean(m);
-        t.add(l1, l2)
+        // stacking along the first axis, `b` twice: [3 + 2 + 3, 4]
+        let b2 = t.rows(b, 1, 3);
+        let st = t.concat_rows(&[b, b2, b]);
+        let l3 = lin_loss(t, st);
+        let l12 = t.add(l1, l2);
+        t.add(l12, l3)
     })
     .assert_ok("concat/slice/views/gather");
+}
+
+#[test]
+fn concat_rows_stacks_the_parts_in_order() {
+    let mut t = Tape::new();
+    let a = t.input(&[1.0, 2.0, 3.0, 4.0], &[2, 2]);
+    let b = t.input(&[5.0, 6.0], &[1, 2]);
+    let y = t.concat_rows(&[b, a, b]);
+    assert_eq!(t.shape(y).dims(), &[4, 2]);
+    assert_eq!(t.value(y), &[5.0, 6.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
 }
 
 #[test]

@@ -7,7 +7,8 @@
 //! One [`LanguageModel`] is shared by all agents, as in the authors' code. Every method works
 //! on a whole batch of padded sentences at once: the GRU unrolls over time-major `[L, B, E]`
 //! tensors and each sentence's encoding is read at its own last valid step, so padding never
-//! influences a result. (The authors embed every sentence separately; on their update that is
+//! influences a result (the encoder goes further: one unroll per sentence length over the
+//! distinct sentences only). (The authors embed every sentence separately; on their update that is
 //! 92% of the time, seed-code §6.)
 //!
 //! Token conventions (the authors' `OneHotEncoder`): id 0 is both `<SOS>` and padding, id 1 is
@@ -138,6 +139,13 @@ thread_local! {
     /// Reused staging buffer for id lists handed to [`Tape::ids`] (transposed tokens, gather
     /// indices), so that recording a batch allocates nothing once warm.
     static ID_SCRATCH: RefCell<Vec<u32>> = const { RefCell::new(Vec::new()) };
+    static PACK_SCRATCH: RefCell<Pack> = const {
+        RefCell::new(Pack {
+            order: Vec::new(),
+            map: Vec::new(),
+            parts: Vec::new(),
+        })
+    };
     /// Reused staging buffer for constant float inputs (masks, one-hot rows).
     static F32_SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
@@ -150,6 +158,14 @@ enum Decode<'r> {
     Words,
     /// As `Words`, each word the argmax of its logits plus Gumbel noise drawn from the RNG.
     SampledWords(&'r mut Rng),
+}
+
+/// Scratch of [`LanguageModel::encode_ids`], kept per thread so that encoding allocates
+/// nothing once warm.
+struct Pack {
+    order: Vec<u32>,
+    map: Vec<u32>,
+    parts: Vec<Var>,
 }
 
 /// Stores the ids `f(0), …, f(n − 1)` on the tape.
@@ -293,9 +309,88 @@ impl LanguageModel {
     /// Encodes padded token sentences `tokens: [B, l]` (row-major, each row `ids…, EOS, 0…`)
     /// of `lengths[b] ≥ 1` tokens (EOS included) into `[B, C]`: embedding → GRU from zeros →
     /// the state after each sentence's last token → Linear → LayerNorm (the authors' packed
-    /// `GRUEncoder`). Columns past the longest sentence are not even recorded, and tokens past
-    /// a sentence's length cannot reach its encoding (the GRU is causal).
+    /// `GRUEncoder`). Tokens past a sentence's length are never read.
+    ///
+    /// Each distinct sentence is encoded once, and the sentences of one length share one GRU
+    /// unroll of exactly that length; the rows are then gathered back to the batch's order
+    /// (gradients of repeated sentences add up there). A rollout's broadcasts repeat often and
+    /// are mostly far shorter than the longest, so this records a fraction of the padded
+    /// batch's work and memory ([`LanguageModel::encode_ids_padded`] is the same function,
+    /// unrolled over the whole padded batch; they agree within float rounding, tested).
     pub fn encode_ids(
+        &self,
+        t: &mut Tape,
+        p: &Params,
+        tokens: &[u32],
+        lengths: &[usize],
+        l: usize,
+    ) -> Var {
+        let b = lengths.len();
+        assert!(b > 0, "encode_ids: empty batch");
+        assert_eq!(tokens.len(), b * l, "encode_ids: tokens must be [B, l]");
+        check_lengths(lengths, l, "encode_ids");
+        let (e, hd) = (self.cfg.embed_dim, self.cfg.hidden);
+        PACK_SCRATCH.with(|s| {
+            let mut s = s.borrow_mut();
+            let Pack { order, map, parts } = &mut *s;
+            let sent = |r: u32| &tokens[r as usize * l..r as usize * l + lengths[r as usize]];
+            // the rows sorted longest first, equal sentences adjacent
+            order.clear();
+            order.extend(0..b as u32);
+            order.sort_unstable_by(|&x, &y| {
+                lengths[y as usize]
+                    .cmp(&lengths[x as usize])
+                    .then_with(|| sent(x).cmp(sent(y)))
+            });
+            // order[..u]: one row per distinct sentence; map[row]: its distinct sentence
+            map.clear();
+            map.resize(b, 0);
+            let mut u = 0;
+            for k in 0..b {
+                let r = order[k];
+                if u == 0 || sent(order[u - 1]) != sent(r) {
+                    order[u] = r;
+                    u += 1;
+                }
+                map[r as usize] = (u - 1) as u32;
+            }
+            // one unroll per length, longest first
+            parts.clear();
+            let mut i0 = 0;
+            while i0 < u {
+                let len = lengths[order[i0] as usize];
+                let mut i1 = i0 + 1;
+                while i1 < u && lengths[order[i1] as usize] == len {
+                    i1 += 1;
+                }
+                let n = i1 - i0;
+                // time-major: step s of the group's sentence j at s·n + j
+                let group = &order[i0..i1];
+                let ids = push_ids(t, len * n, |k| tokens[group[k % n] as usize * l + k / n]);
+                let x = self.embedding.forward(t, p, ids);
+                let x = t.reshape(x, &[len, n, e]);
+                let h0 = t.full(&[n, hd], 0.0);
+                let hs = self.enc_gru.forward(t, p, x, h0, None);
+                let last = t.rows(hs, len - 1, len);
+                parts.push(t.reshape(last, &[n, hd]));
+                i0 = i1;
+            }
+            let h = if parts.len() == 1 {
+                parts[0]
+            } else {
+                t.concat_rows(parts)
+            };
+            let y = self.enc_out.forward(t, p, h, Act::None);
+            let y = self.enc_norm.forward(t, p, y);
+            let back = t.ids(map);
+            t.gather_rows(y, back)
+        })
+    }
+
+    /// [`LanguageModel::encode_ids`] as one GRU unroll over the whole padded batch `[lm, B]`
+    /// (`lm` the longest sentence), each sentence's state read at its own last token: the
+    /// straightforward form, kept as the reference the grouped one is tested against.
+    pub fn encode_ids_padded(
         &self,
         t: &mut Tape,
         p: &Params,

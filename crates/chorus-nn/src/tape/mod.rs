@@ -207,6 +207,10 @@ enum Op {
         start: usize,
         count: usize,
     },
+    ConcatRows {
+        start: usize,
+        count: usize,
+    },
     SliceLast {
         x: Var,
         start: usize,
@@ -463,6 +467,7 @@ impl Tape {
             Op::Linear { .. } | Op::MatMul { .. } | Op::Bmm { .. } => self.linalg_backward(y, op),
             Op::Unary { .. } | Op::Binary { .. } => self.elementwise_backward(y, op),
             Op::Concat { .. }
+            | Op::ConcatRows { .. }
             | Op::SliceLast { .. }
             | Op::GatherRows { .. }
             | Op::Gather { .. } => self.shape_backward(y, op),

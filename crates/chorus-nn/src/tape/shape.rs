@@ -1,5 +1,6 @@
 //! Structural ops: zero-copy views ([`Tape::reshape`], [`Tape::rows`], [`Tape::detach`]),
-//! concatenation and slicing along the last dim, and row/entry gathers (embeddings).
+//! concatenation (along the last dim or the first), slicing along the last dim, and row/entry
+//! gathers (embeddings).
 
 use super::{Ids, Op, Shape, Tape, Var};
 use crate::blas::axpy1;
@@ -65,6 +66,50 @@ impl Tape {
                 hi[r * total + col..r * total + col + c].copy_from_slice(&src[r * c..(r + 1) * c]);
             }
             col += c;
+        }
+        y
+    }
+
+    /// Concatenation along the first axis of tensors with equal trailing dims (the rows of
+    /// each part, in order): reassembles batches that were processed in groups, e.g. the
+    /// sentences of a language encoder unrolled once per length.
+    pub fn concat_rows(&mut self, parts: &[Var]) -> Var {
+        assert!(!parts.is_empty(), "concat_rows of nothing");
+        let first = self.node(parts[0]).shape;
+        let mut d0 = 0;
+        let mut req = false;
+        for &p in parts {
+            let n = self.node(p);
+            let d = n.shape.dims();
+            assert!(
+                !d.is_empty() && d[1..] == first.dims()[1..],
+                "concat_rows: trailing dims differ ({:?} and {:?})",
+                first.dims(),
+                d
+            );
+            d0 += d[0];
+            req |= n.req;
+        }
+        let start = self.vars.len();
+        self.vars.extend_from_slice(parts);
+        let mut shape = first;
+        shape.d[0] = d0;
+        let y = self.push(
+            shape,
+            req,
+            Op::ConcatRows {
+                start,
+                count: parts.len(),
+            },
+        );
+        let ny = self.node(y);
+        let mut at = ny.off;
+        for pi in 0..parts.len() {
+            let n = self.node(self.vars[start + pi]);
+            let (lo, hi) = self.vals.split_at_mut(ny.off);
+            let dst = at - ny.off;
+            hi[dst..dst + n.len].copy_from_slice(&lo[n.off..n.off + n.len]);
+            at += n.len;
         }
         y
     }
@@ -154,6 +199,18 @@ impl Tape {
                         }
                     }
                     col += c;
+                }
+            }
+            Op::ConcatRows { start, count } => {
+                let mut at = 0;
+                for pi in 0..count {
+                    let p = self.vars[start + pi];
+                    let np = self.node(p);
+                    if np.req {
+                        let (gp, gy) = self.gio(p, y);
+                        axpy1(gp, &gy[at..at + np.len]);
+                    }
+                    at += np.len;
                 }
             }
             Op::SliceLast { x, start } => {
