@@ -370,6 +370,31 @@ name = "qmix+jim"
         assert_eq!(runs[0]["seed"], 1);
         assert!(runs[1]["final_return"].is_f64());
         assert!(runs[1]["optimal"].is_boolean());
+        // the training return: the episodes that ended in the last 10% of the run's frames
+        for r in runs {
+            let dir = out
+                .join("runs")
+                .join(g["algorithm"].as_str().unwrap())
+                .join("climbing_grid_2a-c200")
+                .join(format!("seed{}", r["seed"]));
+            let eps: Vec<(f64, f64)> = read(&dir.join("episodes.csv"))
+                .lines()
+                .skip(1)
+                .map(|l| {
+                    let f: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+                    (f[0], f[2])
+                })
+                .collect();
+            let end = eps.last().unwrap().0;
+            let tail: Vec<f64> = eps
+                .iter()
+                .filter(|e| e.0 > 0.9 * end)
+                .map(|e| e.1)
+                .collect();
+            let want = tail.iter().sum::<f64>() / tail.len() as f64;
+            let got = r["train_return"].as_f64().unwrap();
+            assert!((got - want).abs() <= 1e-9, "{got} vs {want}");
+        }
     }
     assert_eq!(groups[1]["algorithm"], "qmix+jim");
     let md = read(&out.join("summary.md"));
@@ -378,6 +403,7 @@ name = "qmix+jim"
         "climbing_grid_2a-c200_eval.png",
         "climbing_grid_2a-c200_final.png",
         "climbing_grid_2a-c200_reward.png",
+        "climbing_grid_2a-c200_train.png",
     ] {
         assert!(
             read_bytes(&out.join("plots").join(p)).starts_with(b"\x89PNG"),

@@ -437,6 +437,49 @@ pub struct RunSummary {
     /// evaluation (absent for agents without a language).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub message_accuracy: Option<f64>,
+    /// Mean extrinsic return of the training episodes (`episodes.csv`: sampled actions,
+    /// exploration on) that ended in the last 10% of the run's frames. Over hundreds of
+    /// episodes it is a far steadier measure than a 20-episode greedy evaluation; absent when
+    /// no episode ended there.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_return: Option<f64>,
+}
+
+/// Share of a run's frames, at its end, whose training episodes make
+/// [`RunSummary::train_return`].
+pub const TRAIN_TAIL: f64 = 0.1;
+
+/// From a run's `episodes.csv` text: the mean extrinsic return of the episodes that ended in
+/// each window `(grid[k−1], grid[k]]` (the first from 0; `(step, mean)` only for windows with
+/// episodes) and over the last [`TRAIN_TAIL`] of its frames (the last episode's end step).
+pub fn train_returns(episodes_csv: &str, grid: &[f64]) -> (Vec<(f64, f64)>, Option<f64>) {
+    let pts: Vec<(f64, f64)> = episodes_csv
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let mut it = l.split(',');
+            let s: f64 = it.next()?.parse().ok()?;
+            let r: f64 = it.nth(1)?.parse().ok()?;
+            (s.is_finite() && r.is_finite()).then_some((s, r))
+        })
+        .collect();
+    let mean = |xs: &mut dyn Iterator<Item = f64>| {
+        let (sum, n) = xs.fold((0.0, 0usize), |(a, n), x| (a + x, n + 1));
+        (n > 0).then(|| sum / n as f64)
+    };
+    let mut curve = Vec::new();
+    let mut lo = 0.0;
+    for &g in grid {
+        let m = mean(&mut pts.iter().filter(|p| p.0 > lo && p.0 <= g).map(|p| p.1));
+        if let Some(m) = m {
+            curve.push((g, m));
+        }
+        lo = g;
+    }
+    let end = pts.iter().map(|p| p.0).fold(0.0, f64::max);
+    let from = end * (1.0 - TRAIN_TAIL);
+    let tail = mean(&mut pts.iter().filter(|p| p.0 > from).map(|p| p.1));
+    (curve, tail)
 }
 
 /// The last evaluation's `message_accuracy` column, if the run has one.
@@ -515,6 +558,7 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
     let mut groups: Vec<Group> = Vec::new();
     let mut curves: BTreeMap<String, Vec<Curve>> = BTreeMap::new();
     let mut msg_curves: BTreeMap<String, Vec<Curve>> = BTreeMap::new();
+    let mut train_curves: BTreeMap<String, Vec<Curve>> = BTreeMap::new();
     let median = f.experiment.statistic == Statistic::MedianCi95;
     let mut order: Vec<(String, String)> = Vec::new();
     for j in jobs {
@@ -527,6 +571,7 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
         let mut runs = Vec::new();
         let mut speeds = Vec::new();
         let mut series = Vec::new();
+        let mut train_series = Vec::new();
         let mut msg_series: Vec<Vec<(f64, f64)>> = Vec::new();
         for j in jobs
             .iter()
@@ -538,14 +583,20 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
             let Ok(r) = serde_json::from_str::<RunResult>(&text) else {
                 continue;
             };
+            let eval = read_eval(&j.dir);
+            let grid: Vec<f64> = eval.iter().map(|p| p.0).collect();
+            let (train_curve, train_return) = fs::read_to_string(j.dir.join("episodes.csv"))
+                .map_or((Vec::new(), None), |t| train_returns(&t, &grid));
             runs.push(RunSummary {
                 seed: j.seed,
                 final_return: r.final_return,
                 optimal: r.final_success_rate >= 0.5,
                 message_accuracy: read_final_message_accuracy(&j.dir),
+                train_return,
             });
             speeds.push(r.steps_per_s);
-            series.push(read_eval(&j.dir));
+            series.push(eval);
+            train_series.push(train_curve);
             let mc = read_message_curve(&j.dir);
             if !mc.is_empty() {
                 msg_series.push(mc);
@@ -588,6 +639,10 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
             .entry(setting.clone())
             .or_default()
             .push(curve_of(&series));
+        train_curves
+            .entry(setting.clone())
+            .or_default()
+            .push(curve_of(&train_series));
         groups.push(Group {
             algorithm: alg.clone(),
             setting: setting.clone(),
@@ -609,7 +664,7 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
     let plots = out.join("plots");
     fs::create_dir_all(&plots)?;
     let mut md = format!(
-        "# {} — {} ({})\n\n{}\n\nBudget `{budget}`. A run is *optimal* when its last greedy evaluation succeeds in at least half of its episodes.\n",
+        "# {} — {} ({})\n\n{}\n\nBudget `{budget}`. A run is *optimal* when its last greedy evaluation succeeds in at least half of its episodes. *Training return*: the mean return of the training episodes (sampled actions) that ended in the last 10% of a run's frames.\n",
         f.experiment.name, f.experiment.figure, f.experiment.section, f.experiment.description
     );
     for (setting, cs) in &curves {
@@ -633,15 +688,22 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
             )?;
         }
         if median {
-            md.push_str("| algorithm | runs | optimal | final return (median [95% CI]) | message accuracy (median) | frames/s |\n|---|---|---|---|---|---|\n");
+            md.push_str("| algorithm | runs | optimal | final return (median [95% CI]) | training return (median [95% CI]) | message accuracy (median) | frames/s |\n|---|---|---|---|---|---|---|\n");
         } else {
-            md.push_str("| algorithm | runs | optimal | final return (mean ± std) | frames/s |\n|---|---|---|---|---|\n");
+            md.push_str("| algorithm | runs | optimal | final return (mean ± std) | training return (mean ± std) | frames/s |\n|---|---|---|---|---|---|\n");
         }
         let mut strips = Vec::new();
         for g in summary.groups.iter().filter(|g| &g.setting == setting) {
             let finals: Vec<f64> = g.runs.iter().map(|r| r.final_return).collect();
+            let trains: Vec<f64> = g.runs.iter().filter_map(|r| r.train_return).collect();
             if median {
                 let (m, lo, hi) = crate::stats::median_ci95(&finals, 1000, 0x5eed);
+                let train = if trains.is_empty() {
+                    "—".to_string()
+                } else {
+                    let (m, lo, hi) = crate::stats::median_ci95(&trains, 1000, 0x5eed);
+                    format!("{m:.2} [{lo:.2}, {hi:.2}]")
+                };
                 let accs: Vec<f64> = g.runs.iter().filter_map(|r| r.message_accuracy).collect();
                 let acc = if accs.is_empty() {
                     "—".to_string()
@@ -649,13 +711,19 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
                     format!("{:.3}", crate::stats::median(&accs))
                 };
                 md.push_str(&format!(
-                    "| {} | {} | {} | {m:.2} [{lo:.2}, {hi:.2}] | {acc} | {:.0} |\n",
+                    "| {} | {} | {} | {m:.2} [{lo:.2}, {hi:.2}] | {train} | {acc} | {:.0} |\n",
                     g.algorithm, g.n_runs, g.n_optimal, g.steps_per_s
                 ));
             } else {
                 let (m, s) = crate::stats::mean_std(&finals);
+                let train = if trains.is_empty() {
+                    "—".to_string()
+                } else {
+                    let (m, s) = crate::stats::mean_std(&trains);
+                    format!("{m:.2} ± {s:.2}")
+                };
                 md.push_str(&format!(
-                    "| {} | {} | {} | {m:.2} ± {s:.2} | {:.0} |\n",
+                    "| {} | {} | {} | {m:.2} ± {s:.2} | {train} | {:.0} |\n",
                     g.algorithm, g.n_runs, g.n_optimal, g.steps_per_s
                 ));
             }
@@ -665,8 +733,21 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
             });
         }
         md.push_str(&format!(
-            "\n![curves](plots/{stem}_eval.png) ![final](plots/{stem}_final.png)\n"
+            "\n![curves](plots/{stem}_eval.png) ![final](plots/{stem}_final.png) ![training](plots/{stem}_train.png)\n"
         ));
+        if let Some(tc) = train_curves.get(setting) {
+            plot::curves_png(
+                &plots.join(format!("{stem}_train.png")),
+                &format!("{} — {setting}, training episodes", f.experiment.figure),
+                "frames",
+                if median {
+                    "training return per evaluation interval (median, 95% CI)"
+                } else {
+                    "training return per evaluation interval (mean ± std)"
+                },
+                tc,
+            )?;
+        }
         plot::curves_png(
             &plots.join(format!("{stem}_eval.png")),
             &format!("{} — {setting}", f.experiment.figure),
@@ -707,4 +788,23 @@ pub fn run_infos(out: &Path) -> Vec<(PathBuf, RunInfo)> {
         .into_iter()
         .filter_map(|d| crate::run::read_info(&d).ok().map(|i| (d, i)))
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn train_returns_average_windows_and_the_tail() {
+        let csv = "step,episode,return_ext,return_int,length,success\n\
+                   10,1,1.0,0,10,0\n20,2,3.0,0,10,0\n35,3,-2.0,0,15,0\n\
+                   91,4,4.0,0,56,1\n100,5,8.0,0,9,1\n";
+        let (curve, tail) = train_returns(csv, &[20.0, 50.0, 80.0, 100.0]);
+        // (0, 20]: 1 and 3; (20, 50]: −2; (50, 80]: none; (80, 100]: 4 and 8
+        assert_eq!(curve, vec![(20.0, 2.0), (50.0, -2.0), (100.0, 6.0)]);
+        // the last 10% of 100 frames: steps above 90
+        assert_eq!(tail, Some(6.0));
+        let (c, t) = train_returns("step,episode,return_ext\n", &[10.0]);
+        assert!(c.is_empty() && t.is_none());
+    }
 }
