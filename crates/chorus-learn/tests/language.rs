@@ -450,6 +450,25 @@ fn generation_allocates_nothing_once_warm() {
     assert_eq!(allocs() - before, 0, "allocations in warm generate");
 }
 
+#[test]
+fn grouped_encoding_allocates_nothing_once_warm() {
+    let lc = cfg(4, 7);
+    let mut p = Params::new();
+    let m = model(&mut p, 5, 6, &lc, 3);
+    // lengths 3, 4, 3 (a repeat) and 1
+    let tokens: Vec<u32> = vec![2, 5, 1, 0, 6, 7, 3, 1, 2, 5, 1, 0, 1, 0, 0, 0];
+    let lengths = [3, 4, 3, 1];
+    let mut t = Tape::new();
+    m.encode_ids(&mut t, &p, &tokens, &lengths, 4);
+    let before = allocs();
+    for _ in 0..5 {
+        t.reset();
+        let v = m.encode_ids(&mut t, &p, &tokens, &lengths, 4);
+        assert_eq!(t.shape(v).dims(), &[4, 5]);
+    }
+    assert_eq!(allocs() - before, 0, "allocations in warm encode_ids");
+}
+
 // ------------------------------------------------------------------ 4. CLIP
 
 /// Trains the encoder and the CLIP observation encoder on 4 (joint encoding, sentence) pairs;
