@@ -181,14 +181,20 @@ impl AnyTrainer {
         Ok(())
     }
 
-    /// A short status for the progress bar (ε of the value-based learners; entropy of MAPPO).
+    /// A short status for the progress bar (ε of the value-based learners; MAPPO's latest
+    /// rollout and update times and entropy).
     pub fn status(&self) -> String {
         match self {
             AnyTrainer::Off(t) => format!("eps {:.3}", t.epsilon()),
             AnyTrainer::On(t) => {
                 let mut s = t
                     .last_update
-                    .map(|u| format!("entropy {:.3} lr×{}", u.entropy, u.lr_scale))
+                    .map(|u| {
+                        format!(
+                            "rollout {:.2}s update {:.2}s entropy {:.3} lr×{}",
+                            t.last_times.0, t.last_times.1, u.entropy, u.lr_scale
+                        )
+                    })
                     .unwrap_or_default();
                 if t.last_accuracy.messages > 0 {
                     s += &format!(

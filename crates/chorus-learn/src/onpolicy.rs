@@ -168,6 +168,9 @@ pub struct OnPolicyTrainer {
     pub update_seconds: f64,
     /// Updates done by this process (not checkpointed).
     pub updates_here: u64,
+    /// Wall-clock seconds of the latest rollout's collection and of its update (shown per
+    /// update by `chorus train`; not checkpointed).
+    pub last_times: (f64, f64),
 }
 
 impl OnPolicyTrainer {
@@ -303,6 +306,7 @@ impl OnPolicyTrainer {
             last_update: None,
             update_seconds: 0.0,
             updates_here: 0,
+            last_times: (0.0, 0.0),
         })
     }
 
@@ -372,7 +376,9 @@ impl OnPolicyTrainer {
         &mut self,
         done: &mut Vec<EpisodeStats>,
     ) -> Result<MappoStats, LearnError> {
+        let collecting = std::time::Instant::now();
         self.collect(done)?;
+        let rollout_s = collecting.elapsed().as_secs_f64();
         self.last_accuracy = self.learner.take_accuracy();
         let started = std::time::Instant::now();
         let stats = self
@@ -381,8 +387,10 @@ impl OnPolicyTrainer {
         if self.intrinsic.is_some() {
             self.train_intrinsic()?;
         }
-        self.update_seconds += started.elapsed().as_secs_f64();
+        let update_s = started.elapsed().as_secs_f64();
+        self.update_seconds += update_s;
         self.updates_here += 1;
+        self.last_times = (rollout_s, update_s);
         self.last_update = Some(stats);
         Ok(stats)
     }

@@ -117,7 +117,12 @@ fn mappo_solves_the_penalty_game_without_penalty() {
     let mut eps = Vec::new();
     for k in 0..150 {
         eps.clear();
+        let t0 = std::time::Instant::now();
         let st = tr.train_rollout(&mut eps).unwrap();
+        // the latest rollout's and update's times, as `chorus train` shows them
+        let (roll_s, upd_s) = tr.last_times;
+        assert!(roll_s > 0.0 && upd_s > 0.0, "{roll_s} {upd_s}");
+        assert!(roll_s + upd_s <= t0.elapsed().as_secs_f64());
         if k % 25 == 0 {
             eprintln!(
                 "update {k}: return {:.2} entropy {:.3}",
