@@ -453,7 +453,7 @@ pub const TRAIN_TAIL: f64 = 0.1;
 /// each window `(grid[k−1], grid[k]]` (the first from 0; `(step, mean)` only for windows with
 /// episodes) and over the last [`TRAIN_TAIL`] of its frames (the last episode's end step).
 pub fn train_returns(episodes_csv: &str, grid: &[f64]) -> (Vec<(f64, f64)>, Option<f64>) {
-    let pts: Vec<(f64, f64)> = episodes_csv
+    let mut pts: Vec<(f64, f64)> = episodes_csv
         .lines()
         .skip(1)
         .filter_map(|l| {
@@ -463,22 +463,21 @@ pub fn train_returns(episodes_csv: &str, grid: &[f64]) -> (Vec<(f64, f64)>, Opti
             (s.is_finite() && r.is_finite()).then_some((s, r))
         })
         .collect();
-    let mean = |xs: &mut dyn Iterator<Item = f64>| {
-        let (sum, n) = xs.fold((0.0, 0usize), |(a, n), x| (a + x, n + 1));
-        (n > 0).then(|| sum / n as f64)
-    };
+    // episodes are written in step order; sorting (stable) only guards the windows below
+    pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (steps, rets): (Vec<f64>, Vec<f64>) = pts.into_iter().unzip();
+    let after = |x: f64| steps.partition_point(|&s| s <= x);
+    let mean_of = |lo: usize, hi: usize| (hi > lo).then(|| crate::stats::mean(&rets[lo..hi]));
     let mut curve = Vec::new();
     let mut lo = 0.0;
     for &g in grid {
-        let m = mean(&mut pts.iter().filter(|p| p.0 > lo && p.0 <= g).map(|p| p.1));
-        if let Some(m) = m {
+        if let Some(m) = mean_of(after(lo), after(g)) {
             curve.push((g, m));
         }
         lo = g;
     }
-    let end = pts.iter().map(|p| p.0).fold(0.0, f64::max);
-    let from = end * (1.0 - TRAIN_TAIL);
-    let tail = mean(&mut pts.iter().filter(|p| p.0 > from).map(|p| p.1));
+    let end = steps.last().copied().unwrap_or(0.0);
+    let tail = mean_of(after(end * (1.0 - TRAIN_TAIL)), steps.len());
     (curve, tail)
 }
 
@@ -664,8 +663,9 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
     let plots = out.join("plots");
     fs::create_dir_all(&plots)?;
     let mut md = format!(
-        "# {} — {} ({})\n\n{}\n\nBudget `{budget}`. A run is *optimal* when its last greedy evaluation succeeds in at least half of its episodes. *Training return*: the mean return of the training episodes (sampled actions) that ended in the last 10% of a run's frames.\n",
-        f.experiment.name, f.experiment.figure, f.experiment.section, f.experiment.description
+        "# {} — {} ({})\n\n{}\n\nBudget `{budget}`. A run is *optimal* when its last greedy evaluation succeeds in at least half of its episodes. *Training return*: the mean return of the training episodes (sampled actions) that ended in the last {:.0}% of a run's frames.\n",
+        f.experiment.name, f.experiment.figure, f.experiment.section, f.experiment.description,
+        100.0 * TRAIN_TAIL
     );
     for (setting, cs) in &curves {
         let stem = setting.replace('/', "_");

@@ -326,9 +326,7 @@ impl LanguageModel {
         l: usize,
     ) -> Var {
         let b = lengths.len();
-        assert!(b > 0, "encode_ids: empty batch");
-        assert_eq!(tokens.len(), b * l, "encode_ids: tokens must be [B, l]");
-        check_lengths(lengths, l, "encode_ids");
+        check_id_batch(tokens, lengths, l);
         let (e, hd) = (self.cfg.embed_dim, self.cfg.hidden);
         PACK_SCRATCH.with(|s| {
             let mut s = s.borrow_mut();
@@ -399,9 +397,7 @@ impl LanguageModel {
         l: usize,
     ) -> Var {
         let b = lengths.len();
-        assert!(b > 0, "encode_ids: empty batch");
-        assert_eq!(tokens.len(), b * l, "encode_ids: tokens must be [B, l]");
-        let lm = check_lengths(lengths, l, "encode_ids");
+        let lm = check_id_batch(tokens, lengths, l);
         // time-major ids: step s of sentence r at s·B + r
         let ids = push_ids(t, lm * b, |k| tokens[(k % b) * l + k / b]);
         let x = self.embedding.forward(t, p, ids);
@@ -908,6 +904,15 @@ pub fn posterior_gumbel(logits: &[f32], k: usize, rng: &mut Rng, g: &mut [f32]) 
         };
         *gi = (x - th) as f32;
     }
+}
+
+/// Checks the arguments of the id encoders (a non-empty `[B, l]` batch, every length in
+/// `1..=l`) and returns the longest length.
+fn check_id_batch(tokens: &[u32], lengths: &[usize], l: usize) -> usize {
+    let b = lengths.len();
+    assert!(b > 0, "encode_ids: empty batch");
+    assert_eq!(tokens.len(), b * l, "encode_ids: tokens must be [B, l]");
+    check_lengths(lengths, l, "encode_ids")
 }
 
 /// Checks `1 ≤ lengths[b] ≤ l` and returns the longest.
