@@ -4,7 +4,11 @@
 //! 33 million multiply-adds (2^25, a millisecond of one core) are split in two along the rows
 //! (or columns) of the output and run on both cores through [`crate::pool`]; smaller ones stay
 //! on the calling thread, so threading never slows small products (every product of a
-//! thesis-sized QMIX or JIM update is below the threshold).
+//! thesis-sized QMIX or JIM update is below the threshold). The crate's AVX-512 kernels also
+//! split memory-bound products that touch more than 2^20 floats (PPO minibatch output layers),
+//! and split weight gradients over at least 8 192 rows along the reduction (see
+//! `KSPLIT_MIN_K`); row and column splits never change the floats, and the reduction split is
+//! made whatever the thread count.
 //!
 //! Products with very few rows against a transposed right operand (`x · Wᵀ` at acting time,
 //! batch 1–16) skip GEMM packing and use dot products over contiguous weight rows.
@@ -61,6 +65,18 @@ pub fn sgemm(
     // `b2` with 1): dot products over contiguous weight rows, instead of 16-wide panels
     // that would be mostly padding.
     if !ta && tb && (m <= 16 || n <= SMALL_N) && alpha == 1.0 {
+        // (rows split over both cores for long, memory-bound ones: a value head over a
+        // PPO minibatch; rows are independent, so the floats are the same)
+        if m >= 64 && worth_splitting(m, n, k) && pool::can_fork() {
+            let m0 = m / 2;
+            let (a0, a1) = a[..m * k].split_at(m0 * k);
+            let (c0, c1) = c[..m * n].split_at_mut(m0 * n);
+            pool::join(
+                || sgemm(false, true, m0, n, k, 1.0, a0, b, beta, c0),
+                || sgemm(false, true, m - m0, n, k, 1.0, a1, b, beta, c1),
+            );
+            return;
+        }
         #[cfg(target_arch = "x86_64")]
         if crate::math::has_avx2() {
             // SAFETY: AVX2 and FMA are available; the slice lengths were asserted above.
@@ -102,6 +118,50 @@ pub fn sgemm(
     unsafe { g.run_par() }
 }
 
+/// A pass over whole rows of a product's output (see [`sgemm_then`]).
+pub type RowPost<'a> = dyn Fn(&mut [f32]) + Sync + 'a;
+
+/// `C = op(A) · op(B)`, then `post` on every row of `C`, handed to it in blocks of whole rows.
+///
+/// On the packed AVX-512 path each block is finished right after its rows are computed, while
+/// they are still in L1/L2, so a fused bias + activation costs no extra pass over memory (the
+/// linear layer's forward at PPO minibatch sizes read its 6 MB output back twice before). The
+/// floats are the same as `sgemm` followed by `post` on the whole of `C`: each row's products
+/// do not depend on how rows are grouped, and `post` must treat rows independently.
+#[allow(clippy::too_many_arguments)]
+pub fn sgemm_then(
+    ta: bool,
+    tb: bool,
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[f32],
+    c: &mut [f32],
+    par_min: usize,
+    post: &RowPost<'_>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if !ta && !(tb && (m <= 16 || n <= SMALL_N)) && k > 0 && k <= PACKED_MAX_K && has_avx512() {
+        assert!(a.len() >= m * k, "sgemm: A has {} < {}x{}", a.len(), m, k);
+        assert!(b.len() >= k * n, "sgemm: B has {} < {}x{}", b.len(), k, n);
+        assert!(c.len() >= m * n, "sgemm: C has {} < {}x{}", c.len(), m, n);
+        if m == 0 || n == 0 {
+            return;
+        }
+        packed_sgemm_then(tb, m, n, k, a, b, false, c, Some(post));
+        return;
+    }
+    sgemm(ta, tb, m, n, k, 1.0, a, b, 0.0, c);
+    crate::pool::par_halves(&mut c[..m * n], n.max(1), par_min, |part, _| post(part));
+}
+
+/// Rows of `C` per block handed to [`sgemm_then`]'s `post`: a multiple of the 12-row
+/// microkernel block holding about 32 KiB.
+fn post_block_rows(n: usize) -> usize {
+    ((8192 / n.max(1)) / 12).max(1) * 12
+}
+
 thread_local! {
     /// The second half of a k-split product (grown once, then reused).
     static KSPLIT: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
@@ -133,6 +193,38 @@ fn packed_sgemm(
     acc: bool,
     c: &mut [f32],
 ) {
+    packed_sgemm_then(tb, m, n, k, a, b, acc, c, None)
+}
+
+/// [`packed_sgemm`], with `post` run on blocks of finished rows (see [`sgemm_then`]).
+#[allow(clippy::too_many_arguments)]
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+fn packed_sgemm_then(
+    tb: bool,
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[f32],
+    acc: bool,
+    c: &mut [f32],
+    post: Option<&RowPost<'_>>,
+) {
+    // Rows `0..m` of the product, then `post` on each block as soon as it is done.
+    let run = |kern: Kern, m: usize, a: &[f32], pk: &[f32], c: &mut [f32]| match post {
+        None => packed_run(kern, m, n, k, a, pk, acc, c),
+        Some(post) => {
+            let rb = post_block_rows(n);
+            let mut r0 = 0;
+            while r0 < m {
+                let rows = rb.min(m - r0);
+                let cb = &mut c[r0 * n..(r0 + rows) * n];
+                packed_run(kern, rows, n, k, &a[r0 * k..], pk, acc, cb);
+                post(cb);
+                r0 += rows;
+            }
+        }
+    };
     PACKBUF.with(|buf| {
         let mut buf = buf.borrow_mut();
         let len = packed_len(n, k);
@@ -147,16 +239,16 @@ fn packed_sgemm(
         }
         let pk = &*pk;
         let kern = best_kern();
-        if m >= 64 && m * n * k >= PAR_MIN_MACS && pool::can_fork() {
+        if m >= 64 && worth_splitting(m, n, k) && pool::can_fork() {
             let m0 = (m / 2).div_ceil(12) * 12;
             let (a0, a1) = a.split_at(m0 * k);
             let (c0, c1) = c[..m * n].split_at_mut(m0 * n);
             pool::join(
-                || packed_run(kern, m0, n, k, a0, pk, acc, c0),
-                || packed_run(kern, m - m0, n, k, a1, pk, acc, c1),
+                || run(kern, m0, a0, pk, c0),
+                || run(kern, m - m0, a1, pk, c1),
             );
         } else {
-            packed_run(kern, m, n, k, a, pk, acc, c);
+            run(kern, m, a, pk, c);
         }
     });
 }
@@ -171,6 +263,18 @@ fn has_avx512() -> bool {
 /// (32 KiB) streams from L2 while the packed `12 × KC` block of `op(A)` (12 KiB) stays in L1.
 #[cfg(target_arch = "x86_64")]
 const KC: usize = 256;
+
+/// Reductions at least this long (weight gradients over a whole PPO minibatch of 25 000 steps)
+/// are split into two halves of `k` on the two cores, the second half's product added to `C` at
+/// the end: splitting `C` instead had both cores pack all of one operand. The split is made
+/// whatever the thread count, so the floats never depend on it; shorter reductions (every
+/// product of a QMIX update or of the 50-environment budgets) keep one pass over `k`.
+#[cfg(target_arch = "x86_64")]
+const KSPLIT_MIN_K: usize = 8192;
+
+/// Largest `C` (values) split along `k`: the second half's buffer stays small.
+#[cfg(target_arch = "x86_64")]
+const KSPLIT_MAX_MN: usize = 1 << 16;
 
 /// `C = Aᵀ · op(B) (+ C)` (`A: [k, m]`) on AVX-512, blocked as BLIS does: for each block of
 /// `KC` reduction rows, `op(B)` is packed into contiguous 16-column panels and each 12-row
@@ -211,9 +315,25 @@ fn blocked_sgemm(
         ldc: n,
     };
     // SAFETY: `sgemm` checked the slices against the shapes, AVX-512F is present, and the
-    // halves of a split write disjoint blocks of C.
+    // halves of a split write disjoint blocks of C (or, split along k, C and a private buffer).
     unsafe {
-        if m * n * k >= PAR_MIN_MACS && pool::can_fork() {
+        if k >= KSPLIT_MIN_K && m * n <= KSPLIT_MAX_MN {
+            KSPLIT.with(|buf| {
+                let mut buf = buf.borrow_mut();
+                if buf.len() < m * n {
+                    buf.resize(m * n, 0.0);
+                }
+                let k0 = (k / 2).div_ceil(KC) * KC;
+                let (first, second) = g.split_k(k0, SendPtr(buf.as_mut_ptr()));
+                // (sequential when no fork is possible: the same floats either way)
+                pool::join(move || first.run(), move || second.run());
+                for (crow, brow) in c[..m * n].chunks_exact_mut(n).zip(buf.chunks_exact(n)) {
+                    axpy1(crow, brow);
+                }
+            });
+            return;
+        }
+        if worth_splitting(m, n, k) && pool::can_fork() {
             if m >= 48 {
                 let m0 = (m / 2).div_ceil(12) * 12;
                 let (top, bot) = g.split_rows(m0);
@@ -263,6 +383,22 @@ impl Blocked {
     }
 
     /// Columns `..n0` and `n0..` of `C`.
+    /// Reduction rows `..k0` into `C` and `k0..` into the private `m × n` buffer `second_c`
+    /// (overwritten).
+    fn split_k(self, k0: usize, second_c: SendPtr) -> (Blocked, Blocked) {
+        let mut first = self;
+        first.k = k0;
+        let mut second = self;
+        second.k = self.k - k0;
+        second.a = SendPtr(self.a.0.wrapping_add(k0 * self.lda));
+        let off = if self.tb { k0 } else { k0 * self.ldb };
+        second.b = SendPtr(self.b.0.wrapping_add(off));
+        second.acc = false;
+        second.c = second_c;
+        second.ldc = self.n;
+        (first, second)
+    }
+
     fn split_cols(self, n0: usize) -> (Blocked, Blocked) {
         let mut left = self;
         left.n = n0;
@@ -482,6 +618,18 @@ pub fn gemm_nt_packed_acc(m: usize, n: usize, k: usize, a: &[f32], packed: &[f32
 /// update; on a busy 2-core machine each fork then waited for the worker to be scheduled
 /// (`sched_yield` in the profile) and two threads ran slower than one.
 const PAR_MIN_MACS: usize = 1 << 25;
+
+/// Floats a product reads and writes above which the AVX-512 kernels split it over both
+/// cores even when its multiply-adds are few: a PPO minibatch's output layers (`n` = 5 or 1)
+/// and their gradients (`k` = 5 or 1, or `m` = 5 or 1 against 25 000 rows) stream megabytes for
+/// a few million multiply-adds, and ran on one core while the other waited.
+const PAR_MIN_FLOATS: usize = 1 << 20;
+
+/// Whether a product of the packed, blocked or dot-product kernels is large enough to fork
+/// (the splits there are by rows or columns of `C`, so they never change the floats).
+fn worth_splitting(m: usize, n: usize, k: usize) -> bool {
+    m * n * k >= PAR_MIN_MACS || m * k + k * n + m * n >= PAR_MIN_FLOATS
+}
 
 /// One strided GEMM call, splittable into two along rows or columns of `C`.
 #[derive(Clone, Copy)]
@@ -851,6 +999,16 @@ unsafe fn drive_avx512(
     c: &mut [f32],
 ) {
     let mut i = 0;
+    if n.div_ceil(PANEL) == 4 && m >= 6 {
+        // exactly four panels (64 columns, the thesis' hidden size): 6 × 64 tiles load each
+        // row of A once per block and 10 operands per 24 multiply-adds, where 12 × 32 tiles
+        // read A twice and load 14
+        while m - i >= 6 {
+            let ap = row_ptrs::<6>(a, m, k, i);
+            tile_avx512::<6, 4>(k, &ap, packed.as_ptr(), c, n, i, 6, 0, acc);
+            i += 6;
+        }
+    }
     while i < m {
         // 12-row blocks, and a narrower last block when few rows remain (the 32-row halves
         // of a GRU step would otherwise compute 36)
@@ -1073,6 +1231,22 @@ crate::multiversion! {
         }
         for row in g.chunks_exact(n) {
             out.iter_mut().zip(row).for_each(|(o, v)| *o += v);
+        }
+    }
+}
+
+crate::multiversion! {
+    /// `out[j] += Σ_i g[i, c0 + j]` over the rows of a row-major `[rows, n]` matrix: the
+    /// column sums of columns `c0..c0 + out.len()`, each added in row order (so any split of
+    /// the columns gives the same floats as [`add_colsum`] on the whole matrix). One call
+    /// covers every row, so the dispatch is paid once, not once per row.
+    pub fn add_colsum_cols(g: &[f32], n: usize, c0: usize, out: &mut [f32]) {
+        let w = out.len();
+        if w == 0 || n == 0 {
+            return;
+        }
+        for row in g.chunks_exact(n) {
+            out.iter_mut().zip(&row[c0..c0 + w]).for_each(|(o, v)| *o += v);
         }
     }
 }

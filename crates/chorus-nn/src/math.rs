@@ -46,7 +46,7 @@ pub fn has_avx2() -> bool {
 }
 
 #[inline(always)]
-fn sel(c: bool, a: f32, b: f32) -> f32 {
+pub(crate) fn sel(c: bool, a: f32, b: f32) -> f32 {
     if c {
         a
     } else {
@@ -514,18 +514,90 @@ fn sum_lanes(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     s
 }
 
+/// The row kernel of [`layer_norm_row`] (inlined into each multiversioned caller, so one
+/// dispatch covers a whole batch of rows in [`layer_norm_rows`]).
+#[inline(always)]
+fn ln_row(x: &[f32], w: &[f32], b: &[f32], eps: f32, out: &mut [f32]) -> (f32, f32) {
+    let c = x.len() as f32;
+    let mean = sum_lanes(x, |v| v) / c;
+    let var = sum_lanes(x, |v| (v - mean) * (v - mean)) / c;
+    let rstd = 1.0 / (var + eps).sqrt();
+    for (((o, &xv), &wv), &bv) in out.iter_mut().zip(x).zip(w).zip(b) {
+        *o = (xv - mean) * rstd * wv + bv;
+    }
+    (mean, rstd)
+}
+
 multiversion! {
     /// One layer-norm row: `out = (x − mean)·rstd·w + b` (biased variance, PyTorch's);
     /// returns `(mean, rstd)` for the backward pass.
     pub fn layer_norm_row(x: &[f32], w: &[f32], b: &[f32], eps: f32, out: &mut [f32]) -> (f32, f32) {
-        let c = x.len() as f32;
-        let mean = sum_lanes(x, |v| v) / c;
-        let var = sum_lanes(x, |v| (v - mean) * (v - mean)) / c;
-        let rstd = 1.0 / (var + eps).sqrt();
-        for (((o, &xv), &wv), &bv) in out.iter_mut().zip(x).zip(w).zip(b) {
-            *o = (xv - mean) * rstd * wv + bv;
+        ln_row(x, w, b, eps, out)
+    }
+}
+
+multiversion! {
+    /// [`layer_norm_row`] on every row of the row-major `x` (rows of `w.len()`), writing each
+    /// row's `(mean, rstd)` into `stats[2r..2r + 2]`: the same floats, one dispatch.
+    pub fn layer_norm_rows(x: &[f32], w: &[f32], b: &[f32], eps: f32, out: &mut [f32], stats: &mut [f32]) {
+        let c = w.len();
+        for ((xr, o), st) in x.chunks_exact(c).zip(out.chunks_exact_mut(c)).zip(stats.chunks_exact_mut(2)) {
+            let (mean, rstd) = ln_row(xr, w, b, eps, o);
+            st[0] = mean;
+            st[1] = rstd;
         }
-        (mean, rstd)
+    }
+}
+
+/// The row kernel of [`layer_norm_row_backward`] (see [`ln_row`]).
+#[inline(always)]
+fn ln_row_backward(
+    x: &[f32],
+    gy: &[f32],
+    w: &[f32],
+    stats: (f32, f32),
+    gx: Option<&mut [f32]>,
+    gw: &mut [f32],
+    gb: &mut [f32],
+) {
+    let c = x.len();
+    let (mean, rstd) = stats;
+    let (gy, w, gw, gb) = (&gy[..c], &w[..c], &mut gw[..c], &mut gb[..c]);
+    let mut a1 = [0.0f32; 8];
+    let mut a2 = [0.0f32; 8];
+    let n8 = c / 8 * 8;
+    for ((((xc, gyc), wc), gwc), gbc) in x[..n8]
+        .chunks_exact(8)
+        .zip(gy[..n8].chunks_exact(8))
+        .zip(w[..n8].chunks_exact(8))
+        .zip(gw[..n8].chunks_exact_mut(8))
+        .zip(gb[..n8].chunks_exact_mut(8))
+    {
+        for k in 0..8 {
+            let xh = (xc[k] - mean) * rstd;
+            let d = gyc[k] * wc[k];
+            a1[k] += d;
+            a2[k] += d * xh;
+            gwc[k] += gyc[k] * xh;
+            gbc[k] += gyc[k];
+        }
+    }
+    let mut s1: f32 = a1.iter().sum();
+    let mut s2: f32 = a2.iter().sum();
+    for j in n8..c {
+        let xh = (x[j] - mean) * rstd;
+        let d = gy[j] * w[j];
+        s1 += d;
+        s2 += d * xh;
+        gw[j] += gy[j] * xh;
+        gb[j] += gy[j];
+    }
+    if let Some(gx) = gx {
+        let (m1, m2) = (s1 / c as f32, s2 / c as f32);
+        for (((g, &xv), &gyv), &wv) in gx[..c].iter_mut().zip(x).zip(gy).zip(w) {
+            let xh = (xv - mean) * rstd;
+            *g += rstd * (gyv * wv - m1 - xh * m2);
+        }
     }
 }
 
@@ -541,43 +613,38 @@ multiversion! {
         gw: &mut [f32],
         gb: &mut [f32],
     ) {
-        let c = x.len();
-        let (mean, rstd) = stats;
-        let (gy, w, gw, gb) = (&gy[..c], &w[..c], &mut gw[..c], &mut gb[..c]);
-        let mut a1 = [0.0f32; 8];
-        let mut a2 = [0.0f32; 8];
-        let n8 = c / 8 * 8;
-        for ((((xc, gyc), wc), gwc), gbc) in x[..n8]
-            .chunks_exact(8)
-            .zip(gy[..n8].chunks_exact(8))
-            .zip(w[..n8].chunks_exact(8))
-            .zip(gw[..n8].chunks_exact_mut(8))
-            .zip(gb[..n8].chunks_exact_mut(8))
-        {
-            for k in 0..8 {
-                let xh = (xc[k] - mean) * rstd;
-                let d = gyc[k] * wc[k];
-                a1[k] += d;
-                a2[k] += d * xh;
-                gwc[k] += gyc[k] * xh;
-                gbc[k] += gyc[k];
+        ln_row_backward(x, gy, w, stats, gx, gw, gb)
+    }
+}
+
+multiversion! {
+    /// [`layer_norm_row_backward`] on every row, in row order (`stats` as [`layer_norm_rows`]
+    /// writes them): the same floats, one dispatch.
+    pub fn layer_norm_rows_backward(
+        x: &[f32],
+        gy: &[f32],
+        w: &[f32],
+        stats: &[f32],
+        gx: Option<&mut [f32]>,
+        gw: &mut [f32],
+        gb: &mut [f32],
+    ) {
+        let c = w.len();
+        let rows = x.len() / c;
+        match gx {
+            Some(gx) => {
+                for r in 0..rows {
+                    let (xr, gyr) = (&x[r * c..(r + 1) * c], &gy[r * c..(r + 1) * c]);
+                    let st = (stats[2 * r], stats[2 * r + 1]);
+                    ln_row_backward(xr, gyr, w, st, Some(&mut gx[r * c..(r + 1) * c]), gw, gb);
+                }
             }
-        }
-        let mut s1: f32 = a1.iter().sum();
-        let mut s2: f32 = a2.iter().sum();
-        for j in n8..c {
-            let xh = (x[j] - mean) * rstd;
-            let d = gy[j] * w[j];
-            s1 += d;
-            s2 += d * xh;
-            gw[j] += gy[j] * xh;
-            gb[j] += gy[j];
-        }
-        if let Some(gx) = gx {
-            let (m1, m2) = (s1 / c as f32, s2 / c as f32);
-            for (((g, &xv), &gyv), &wv) in gx[..c].iter_mut().zip(x).zip(gy).zip(w) {
-                let xh = (xv - mean) * rstd;
-                *g += rstd * (gyv * wv - m1 - xh * m2);
+            None => {
+                for r in 0..rows {
+                    let (xr, gyr) = (&x[r * c..(r + 1) * c], &gy[r * c..(r + 1) * c]);
+                    let st = (stats[2 * r], stats[2 * r + 1]);
+                    ln_row_backward(xr, gyr, w, st, None, gw, gb);
+                }
             }
         }
     }

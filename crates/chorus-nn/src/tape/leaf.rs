@@ -16,7 +16,9 @@ impl Tape {
         );
         let v = self.push(s, false, Op::Leaf { param: None });
         let r = self.r(v);
-        self.vals[r].copy_from_slice(data);
+        crate::pool::par_halves(&mut self.vals[r], 1, super::PAR_ELEMS, |part, off| {
+            part.copy_from_slice(&data[off..off + part.len()])
+        });
         v
     }
 

@@ -2,7 +2,7 @@
 //! either operand transposed, and the small batched matmul of the QMIX mixer.
 
 use super::{Op, Shape, Tape, Var, PAR_ELEMS};
-use crate::blas::{add_bias_rows, add_colsum, axpy1, sgemm};
+use crate::blas::{add_bias_rows, add_colsum, add_colsum_cols, sgemm, sgemm_then};
 use crate::math::{self, act_inplace, Act};
 
 impl Tape {
@@ -23,15 +23,20 @@ impl Tape {
         let (rx, rw) = (self.r(x), self.r(w));
         let rb = b.map(|b| self.r(b));
         let (lo, out) = self.split(y);
-        sgemm(false, true, rows, o, i, 1.0, &lo[rx], &lo[rw], 0.0, out);
         if rb.is_some() || act != Act::None {
             let bias = rb.map(|rb| &lo[rb]);
-            crate::pool::par_halves(out, o, PAR_ELEMS, |part, _| {
+            // Bias and activation on each block of rows as the GEMM finishes it.
+            let post = |block: &mut [f32]| {
                 if let Some(bias) = bias {
-                    add_bias_rows(part, bias);
+                    add_bias_rows(block, bias);
                 }
-                act_inplace(part, act);
-            });
+                act_inplace(block, act);
+            };
+            sgemm_then(
+                false, true, rows, o, i, &lo[rx], &lo[rw], out, PAR_ELEMS, &post,
+            );
+        } else {
+            sgemm(false, true, rows, o, i, 1.0, &lo[rx], &lo[rw], 0.0, out);
         }
         y
     }
@@ -108,7 +113,20 @@ impl Tape {
                 let rows = nx.shape.rows();
                 let nb = b.map(|b| self.node(b));
                 let act_none = act == Act::None;
-                if !act_none {
+                let bias_req = nb.is_some_and(|nb| nb.req);
+                if !act_none && bias_req {
+                    // activation backward and bias gradient in one pass
+                    let nb = nb.expect("bias");
+                    if self.scratch.len() < ny.len {
+                        self.scratch.resize(ny.len, 0.0);
+                    }
+                    let (lo, hi) = self.grads.split_at_mut(ny.off);
+                    let gy = &hi[..ny.len];
+                    let yv = &self.vals[ny.off..ny.off + ny.len];
+                    let gb = &mut lo[nb.off..nb.off + nb.len];
+                    let out = &mut self.scratch[..ny.len];
+                    par_act_backward_colsum(gy, yv, out, gb, &mut self.colsum_parts, act);
+                } else if !act_none {
                     if self.scratch.len() < ny.len {
                         self.scratch.resize(ny.len, 0.0);
                     }
@@ -133,6 +151,13 @@ impl Tape {
                 };
                 if nx.req {
                     let wv = &self.vals[nw.off..nw.off + nw.len];
+                    // written whole when this layer is x's last consumer (see `backward_seed`)
+                    let xi = x.0 as usize;
+                    let beta = if self.linear_init[xi] && self.last_use[xi] == y.0 {
+                        0.0
+                    } else {
+                        1.0
+                    };
                     sgemm(
                         false,
                         false,
@@ -142,7 +167,7 @@ impl Tape {
                         1.0,
                         g,
                         wv,
-                        1.0,
+                        beta,
                         &mut lo[nx.off..nx.off + nx.len],
                     );
                 }
@@ -162,7 +187,7 @@ impl Tape {
                     );
                 }
                 if let Some(nb) = nb {
-                    if nb.req {
+                    if nb.req && act_none {
                         par_colsum(g, &mut lo[nb.off..nb.off + nb.len]);
                     }
                 }
@@ -266,26 +291,113 @@ fn small_mm(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
     }
 }
 
-/// [`add_colsum`] split over both cores by column halves for large matrices.
+/// Widest output [`par_colsum`] sums by row halves (the partial sums live on the stack).
+const HALVES_MAX_COLS: usize = 256;
+
+/// [`add_colsum`] over both cores for large matrices: below [`PAR_ELEMS`] values one pass in
+/// row order; above, two fixed halves of the rows summed apart and added to `out` first half
+/// first (on one thread too, so the floats never depend on the thread count), or, for outputs
+/// wider than [`HALVES_MAX_COLS`], column halves each in row order.
 pub(super) fn par_colsum(g: &[f32], out: &mut [f32]) {
     let n = out.len();
-    if g.len() < PAR_ELEMS || n < 16 || !crate::pool::can_fork() {
+    if g.len() < PAR_ELEMS || n == 0 {
         add_colsum(g, out);
         return;
     }
+    let rows = g.len() / n;
+    if n <= HALVES_MAX_COLS && rows >= 2 {
+        let mut parts = [0f32; 2 * HALVES_MAX_COLS];
+        let (p0, p1) = parts.split_at_mut(HALVES_MAX_COLS);
+        let (p0, p1) = (&mut p0[..n], &mut p1[..n]);
+        let mid = rows / 2 * n;
+        crate::pool::join(
+            || add_colsum(&g[..mid], p0),
+            || add_colsum(&g[mid..rows * n], p1),
+        );
+        out.iter_mut().zip(&*p0).for_each(|(o, v)| *o += v);
+        out.iter_mut().zip(&*p1).for_each(|(o, v)| *o += v);
+        return;
+    }
+    if n < 16 || !crate::pool::can_fork() {
+        add_colsum(g, out);
+        return;
+    }
+    // Split by columns, each summed in row order: the same floats as one thread's
+    // `add_colsum`, whatever the thread count.
     let mid = n / 2;
     let (a, b) = out.split_at_mut(mid);
-    let rows = g.len() / n;
     crate::pool::join(
-        || {
-            for r in 0..rows {
-                axpy1(a, &g[r * n..r * n + mid]);
-            }
-        },
-        || {
-            for r in 0..rows {
-                axpy1(b, &g[r * n + mid..(r + 1) * n]);
-            }
-        },
+        || add_colsum_cols(g, n, 0, a),
+        || add_colsum_cols(g, n, mid, b),
     );
+}
+
+/// `out = gy ⊙ act'(y)` (as [`math::act_backward_into`]) and `gb[j] += Σ_r out[r, j]` in one
+/// pass over the `[rows, gb.len()]` matrices.
+///
+/// Below [`PAR_ELEMS`] this is one sweep summing each column in row order (the floats of the
+/// two separate passes it replaces). Above, the rows are cut into two fixed halves, each summed
+/// on its own (on the two cores when they are free) and added to `gb` first half first, so the
+/// result is the same whatever the thread count. Splitting by columns instead kept the old
+/// summation order but had each core stream half of every cache line, and ran slower than the
+/// two passes.
+fn par_act_backward_colsum(
+    gy: &[f32],
+    y: &[f32],
+    out: &mut [f32],
+    gb: &mut [f32],
+    partial: &mut Vec<f32>,
+    act: Act,
+) {
+    let n = gb.len();
+    assert!(n > 0 && gy.len() == out.len() && y.len() == out.len() && out.len().is_multiple_of(n));
+    if out.len() < PAR_ELEMS {
+        act_backward_colsum(gy, y, out, gb, act);
+        return;
+    }
+    partial.clear();
+    partial.resize(2 * n, 0.0);
+    let mid = (out.len() / n / 2) * n;
+    let (o0, o1) = out.split_at_mut(mid);
+    let (p0, p1) = partial.split_at_mut(n);
+    let (gy0, gy1) = gy.split_at(mid);
+    let (y0, y1) = y.split_at(mid);
+    crate::pool::join(
+        || act_backward_colsum(gy0, y0, o0, p0, act),
+        || act_backward_colsum(gy1, y1, o1, p1, act),
+    );
+    gb.iter_mut().zip(&*p0).for_each(|(g, v)| *g += v);
+    gb.iter_mut().zip(&*p1).for_each(|(g, v)| *g += v);
+}
+
+crate::multiversion! {
+    /// One sweep of [`par_act_backward_colsum`]: each row's derivative, then its values added
+    /// to `acc` (the expressions of `math::act_backward_into`, so `out` matches it exactly).
+    fn act_backward_colsum(gy: &[f32], y: &[f32], out: &mut [f32], acc: &mut [f32], act: Act) {
+        #[inline(always)]
+        fn rows(
+            gy: &[f32],
+            y: &[f32],
+            out: &mut [f32],
+            acc: &mut [f32],
+            d: impl Fn(f32, f32) -> f32,
+        ) {
+            let n = acc.len();
+            for ((g, yy), o) in gy.chunks_exact(n).zip(y.chunks_exact(n)).zip(out.chunks_exact_mut(n)) {
+                for j in 0..n {
+                    let v = d(g[j], yy[j]);
+                    o[j] = v;
+                    acc[j] += v;
+                }
+            }
+        }
+        use math::sel;
+        match act {
+            Act::None => rows(gy, y, out, acc, |g, _| g),
+            Act::Relu => rows(gy, y, out, acc, |g, y| sel(y > 0.0, g, 0.0)),
+            Act::Tanh => rows(gy, y, out, acc, |g, y| g * (1.0 - y * y)),
+            Act::Sigmoid => rows(gy, y, out, acc, |g, y| g * y * (1.0 - y)),
+            Act::Elu => rows(gy, y, out, acc, |g, y| g * sel(y > 0.0, 1.0, y + 1.0)),
+        }
+    }
 }

@@ -2,7 +2,7 @@
 //! loss, elementwise Huber and the mean squared error.
 
 use super::softmax::softmax_row;
-use super::{Ids, Op, Shape, Tape, Var};
+use super::{par_rows, Ids, Op, Shape, Tape, Var, PAR_ROW_ELEMS};
 use crate::math;
 
 impl Tape {
@@ -62,14 +62,18 @@ impl Tape {
         let ny = self.node(y);
         let (lo, hi) = self.vals.split_at_mut(ny.off);
         let (lo, pbuf) = lo.split_at_mut(probs);
-        for r in 0..rows {
-            let xr = &lo[n.off + r * c..n.off + (r + 1) * c];
-            let pr = &mut pbuf[r * c..(r + 1) * c];
-            softmax_row(xr, pr, false);
-            let m = xr.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-            let lse = m + xr.iter().map(|&v| math::exp(v - m)).sum::<f32>().ln();
-            hi[r] = pr.iter().zip(xr).map(|(&p, &x)| -p * (x - lse)).sum();
-        }
+        let xs = &lo[n.off..n.off + n.len];
+        let outs = [(&mut pbuf[..rows * c], c), (&mut hi[..rows], 1)];
+        par_rows(rows, outs, [(xs, c)], PAR_ROW_ELEMS, |[pbuf, h], [xs]| {
+            for r in 0..h.len() {
+                let xr = &xs[r * c..(r + 1) * c];
+                let pr = &mut pbuf[r * c..(r + 1) * c];
+                softmax_row(xr, pr, false);
+                let m = xr.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+                let lse = m + xr.iter().map(|&v| math::exp(v - m)).sum::<f32>().ln();
+                h[r] = pr.iter().zip(xr).map(|(&p, &x)| -p * (x - lse)).sum();
+            }
+        });
         y
     }
 
@@ -160,18 +164,33 @@ impl Tape {
                 let nx = self.node(x);
                 let c = nx.shape.last();
                 let (lo, hi) = self.grads.split_at_mut(ny.off);
-                for r in 0..nx.shape.rows() {
-                    let g = hi[r];
-                    let hval = self.vals[ny.off + r];
-                    let xr = &self.vals[nx.off + r * c..nx.off + (r + 1) * c];
-                    let pr = &self.vals[probs + r * c..probs + (r + 1) * c];
-                    let m = xr.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-                    let lse = m + xr.iter().map(|&v| math::exp(v - m)).sum::<f32>().ln();
-                    let gx = &mut lo[nx.off + r * c..nx.off + (r + 1) * c];
-                    for j in 0..c {
-                        gx[j] += -g * pr[j] * ((xr[j] - lse) + hval);
-                    }
-                }
+                let rows = nx.shape.rows();
+                let ins = [
+                    (&self.vals[nx.off..nx.off + nx.len], c),
+                    (&self.vals[probs..probs + nx.len], c),
+                    (&hi[..rows], 1),
+                    (&self.vals[ny.off..ny.off + rows], 1),
+                ];
+                let gx = &mut lo[nx.off..nx.off + nx.len];
+                par_rows(
+                    rows,
+                    [(gx, c)],
+                    ins,
+                    PAR_ROW_ELEMS,
+                    |[gx], [xs, ps, gy, hv]| {
+                        for r in 0..gy.len() {
+                            let (g, hval) = (gy[r], hv[r]);
+                            let xr = &xs[r * c..(r + 1) * c];
+                            let pr = &ps[r * c..(r + 1) * c];
+                            let m = xr.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+                            let lse = m + xr.iter().map(|&v| math::exp(v - m)).sum::<f32>().ln();
+                            let gx = &mut gx[r * c..(r + 1) * c];
+                            for j in 0..c {
+                                gx[j] += -g * pr[j] * ((xr[j] - lse) + hval);
+                            }
+                        }
+                    },
+                );
             }
             Op::Huber { a, b, delta } => {
                 let (na, nb) = (self.node(a), self.node(b));

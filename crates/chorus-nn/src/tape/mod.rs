@@ -58,6 +58,43 @@ use rnn::GruRec;
 /// shorter passes cost less than a fork on a busy machine).
 const PAR_ELEMS: usize = 1 << 20;
 
+/// Row-wise passes with an `exp` or `ln` per element (softmax, entropy) over more values than
+/// this are split over both cores (PPO's 25 000 × 5 logits: several of them ran on one core).
+const PAR_ROW_ELEMS: usize = 1 << 16;
+
+/// Runs `f` on the rows of `outs` and `ins` (each a slice with its row width), in two halves on
+/// both cores when the pass covers at least `min_elems` values of the first output or input,
+/// else in one call. `f` must treat rows independently, so the floats never depend on the
+/// split.
+fn par_rows<const M: usize, const N: usize>(
+    rows: usize,
+    outs: [(&mut [f32], usize); M],
+    ins: [(&[f32], usize); N],
+    min_elems: usize,
+    f: impl Fn([&mut [f32]; M], [&[f32]; N]) + Sync,
+) {
+    let width = outs
+        .first()
+        .map_or(0, |o| o.1)
+        .max(ins.first().map_or(0, |i| i.1));
+    if rows < 2 || rows * width < min_elems || !crate::pool::can_fork() {
+        f(outs.map(|o| o.0), ins.map(|i| i.0));
+        return;
+    }
+    let mid = rows / 2;
+    let mut o = outs.map(|(s, w)| {
+        let (a, b) = s.split_at_mut(mid * w);
+        (Some(a), Some(b))
+    });
+    let i = ins.map(|(s, w)| s.split_at(mid * w));
+    let (oa, ob): ([&mut [f32]; M], [&mut [f32]; M]) = (
+        std::array::from_fn(|k| o[k].0.take().expect("first half")),
+        std::array::from_fn(|k| o[k].1.take().expect("second half")),
+    );
+    let (ia, ib) = (i.map(|p| p.0), i.map(|p| p.1));
+    crate::pool::join(|| f(oa, ia), || f(ob, ib));
+}
+
 /// Handle to a value recorded on a [`Tape`] (valid until the next [`Tape::reset`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Var(u32);
@@ -302,6 +339,13 @@ pub struct Tape {
     /// nothing.
     packed: Vec<f32>,
     frozen: bool,
+    /// The two half-batch bias-gradient sums of a large linear layer's backward.
+    colsum_parts: Vec<f32>,
+    /// Per node, during a backward pass: the index of its last consumer (`u32::MAX`: none).
+    last_use: Vec<u32>,
+    /// Per node, during a backward pass: whether its gradient is first written whole by the
+    /// linear layer that consumes it last (so it needs no zero fill; see `backward_seed`).
+    linear_init: Vec<bool>,
 }
 
 impl Tape {
@@ -422,9 +466,21 @@ impl Tape {
         if self.grads.len() < self.vals.len() {
             self.grads.resize(self.vals.len(), 0.0);
         }
-        for n in &self.nodes {
+        self.mark_linear_init(out);
+        for (n, &skip) in self.nodes.iter().zip(&self.linear_init) {
+            if skip {
+                // written whole (beta = 0) by its linear consumer before anything reads it;
+                // poisoned in debug builds so a wrong skip shows up as NaN in the tests
+                if cfg!(debug_assertions) {
+                    self.grads[n.off..n.off + n.len].fill(f32::NAN);
+                }
+                continue;
+            }
             if n.req {
-                self.grads[n.off..n.off + n.len].fill(0.0);
+                // (both cores on large buffers: at PPO minibatch sizes this fill was 5% of
+                // the update, on one thread)
+                let g = &mut self.grads[n.off..n.off + n.len];
+                crate::pool::par_halves(g, 1, PAR_ELEMS, |part, _| part.fill(0.0));
             }
         }
         if !no.req {
@@ -437,6 +493,52 @@ impl Tape {
             }
             let op = self.ops[idx];
             self.backward_op(Var(idx as u32), op, params);
+        }
+    }
+
+    /// Finds the nodes whose gradient buffer the backward pass up to `out` may leave unzeroed:
+    /// the data input `x` of a linear layer that is `x`'s last consumer, whose backward then
+    /// writes `dx` with `beta = 0` before any other consumer (processed later, in reverse
+    /// order) adds to it. Views share their source's memory, so no node a view overlaps
+    /// qualifies, nor a view itself. At PPO minibatch sizes the fill of these activations'
+    /// gradients was about 5% of an update, and the `beta = 1` products read them back.
+    fn mark_linear_init(&mut self, out: Var) {
+        let n = self.nodes.len();
+        self.last_use.clear();
+        self.last_use.resize(n, u32::MAX);
+        self.linear_init.clear();
+        self.linear_init.resize(n, false);
+        let end = out.0 as usize;
+        for idx in 0..=end {
+            let op = self.ops[idx];
+            let last = &mut self.last_use;
+            for_inputs(&self.vars, &op, |v| last[v.0 as usize] = idx as u32);
+        }
+        for idx in 0..=end {
+            if let Op::Linear { x, w, b, .. } = self.ops[idx] {
+                let xi = x.0 as usize;
+                if self.last_use[xi] == idx as u32
+                    && x != w
+                    && b != Some(x)
+                    && self.nodes[xi].req
+                    && !matches!(self.ops[xi], Op::View)
+                {
+                    self.linear_init[xi] = true;
+                }
+            }
+        }
+        // no view may overlap a skipped buffer (views are rare: a linear scan each)
+        for (vi, op) in self.ops.iter().enumerate() {
+            if !matches!(op, Op::View) {
+                continue;
+            }
+            let v = self.nodes[vi];
+            for (xi, skip) in self.linear_init.iter_mut().enumerate() {
+                let x = self.nodes[xi];
+                if *skip && v.off < x.off + x.len && x.off < v.off + v.len {
+                    *skip = false;
+                }
+            }
         }
     }
 
@@ -483,5 +585,62 @@ impl Tape {
             Op::QmixMix { .. } => self.mixer_backward(y, op),
             Op::Gru(rec) => self.gru_backward(y, rec),
         }
+    }
+}
+
+/// Calls `f` on every input of `op` (views record none: they share their source's memory);
+/// `vars` is the tape's list of concatenated parts.
+fn for_inputs(vars: &[Var], op: &Op, mut f: impl FnMut(Var)) {
+    match *op {
+        Op::Leaf { .. } | Op::View => {}
+        Op::Linear { x, w, b, .. } => {
+            f(x);
+            f(w);
+            if let Some(b) = b {
+                f(b);
+            }
+        }
+        Op::MatMul { a, b, .. } | Op::Bmm { a, b, .. } => {
+            f(a);
+            f(b);
+        }
+        Op::Binary { a, b, .. } | Op::Huber { a, b, .. } | Op::Mse { a, b } => {
+            f(a);
+            f(b);
+        }
+        Op::Unary { x, .. }
+        | Op::SliceLast { x, .. }
+        | Op::Sum { x, .. }
+        | Op::SumLast { x }
+        | Op::Softmax { x, .. }
+        | Op::Gather { x, .. }
+        | Op::GatherRows { x, .. }
+        | Op::Normalize { x, .. }
+        | Op::Entropy { x, .. } => f(x),
+        Op::Nll { logp, .. } => f(logp),
+        Op::Concat { start, count } | Op::ConcatRows { start, count } => {
+            vars[start..start + count].iter().for_each(|&v| f(v))
+        }
+        Op::Gumbel { logits, tau, .. } => {
+            f(logits);
+            if let Some(t) = tau {
+                f(t);
+            }
+        }
+        Op::LayerNorm { x, w, b, .. } => {
+            f(x);
+            f(w);
+            f(b);
+        }
+        Op::QmixMix { q, hyp, b2, .. } => {
+            f(q);
+            f(hyp);
+            f(b2);
+        }
+        Op::MaskedMean { x, m, .. } => {
+            f(x);
+            f(m);
+        }
+        Op::Gru(rec) => rec.for_inputs(f),
     }
 }

@@ -1,8 +1,9 @@
 //! Normalisation: rows scaled to unit L2 norm (and the cosine-similarity matrix built on it)
 //! and layer norm with an affine transform.
 
-use super::{Op, Tape, Var};
+use super::{par_rows, Op, Tape, Var, PAR_ELEMS, PAR_ROW_ELEMS};
 use crate::blas::axpy1;
+use crate::math::layer_norm_rows_backward;
 
 impl Tape {
     /// Rows scaled to unit L2 norm, `x / max(‖x‖, eps)` (PyTorch's `F.normalize`).
@@ -53,19 +54,14 @@ impl Tape {
         let (rw, rb) = (self.r(w), self.r(b));
         let ny = self.node(y);
         let (lo, out) = self.vals.split_at_mut(ny.off);
-        let (wv, bv) = (&lo[rw.clone()], &lo[rb.clone()]);
-        let mut st = Vec::new();
-        std::mem::swap(&mut st, &mut self.scratch);
-        st.clear();
-        for r in 0..rows {
-            let xr = &lo[n.off + r * c..n.off + (r + 1) * c];
-            let (mean, rstd) =
-                crate::math::layer_norm_row(xr, wv, bv, eps, &mut out[r * c..(r + 1) * c]);
-            st.push(mean);
-            st.push(rstd);
-        }
-        self.vals[stats..stats + 2 * rows].copy_from_slice(&st);
-        self.scratch = st;
+        // every input was recorded before the statistics' buffer, so it lies below it
+        let (lo, st) = lo.split_at_mut(stats);
+        let (wv, bv) = (&lo[rw], &lo[rb]);
+        let xs = &lo[n.off..n.off + n.len];
+        let outs = [(&mut out[..rows * c], c), (&mut st[..2 * rows], 2)];
+        par_rows(rows, outs, [(xs, c)], PAR_ROW_ELEMS, |[o, st], [xs]| {
+            crate::math::layer_norm_rows(xs, wv, bv, eps, o, st)
+        });
         y
     }
 
@@ -109,33 +105,51 @@ impl Tape {
                 if self.scratch.len() < 2 * c {
                     self.scratch.resize(2 * c, 0.0);
                 }
-                let (gwacc, gbacc) = self.scratch[..2 * c].split_at_mut(c);
-                gwacc.fill(0.0);
-                gbacc.fill(0.0);
-                for r in 0..rows {
-                    let mean = self.vals[stats + 2 * r];
-                    let rstd = self.vals[stats + 2 * r + 1];
-                    let xr = &self.vals[nx.off + r * c..nx.off + (r + 1) * c];
-                    let (lo, hi) = self.grads.split_at_mut(ny.off);
-                    let gy = &hi[r * c..(r + 1) * c];
-                    let gx = nx
-                        .req
-                        .then(|| &mut lo[nx.off + r * c..nx.off + (r + 1) * c]);
-                    crate::math::layer_norm_row_backward(
-                        xr,
-                        gy,
-                        wv,
-                        (mean, rstd),
-                        gx,
-                        gwacc,
-                        gbacc,
+                if self.scratch.len() < 4 * c {
+                    self.scratch.resize(4 * c, 0.0);
+                }
+                let acc = &mut self.scratch[..4 * c];
+                acc.fill(0.0);
+                let xs = &self.vals[nx.off..nx.off + nx.len];
+                let st = &self.vals[stats..stats + 2 * rows];
+                let (lo, hi) = self.grads.split_at_mut(ny.off);
+                let gy = &hi[..ny.len];
+                let gx = nx.req.then(|| &mut lo[nx.off..nx.off + nx.len]);
+                let halves = rows >= 2 && rows * c >= PAR_ELEMS;
+                let (acc0, acc1) = acc.split_at_mut(2 * c);
+                if !halves {
+                    let (gw, gb) = acc0.split_at_mut(c);
+                    layer_norm_rows_backward(xs, gy, wv, st, gx, gw, gb);
+                } else {
+                    // Two fixed halves of the rows, each with its own `w`/`b` sums (added
+                    // first half first below), on both cores when free: the floats do not
+                    // depend on the thread count. Smaller ones sum every row in order.
+                    let mid = rows / 2;
+                    let (x0, x1) = xs.split_at(mid * c);
+                    let (g0, g1) = gy.split_at(mid * c);
+                    let (s0, s1) = st.split_at(2 * mid);
+                    let (gx0, gx1) = match gx {
+                        Some(gx) => {
+                            let (a, b) = gx.split_at_mut(mid * c);
+                            (Some(a), Some(b))
+                        }
+                        None => (None, None),
+                    };
+                    let ((gw0, gb0), (gw1, gb1)) = (acc0.split_at_mut(c), acc1.split_at_mut(c));
+                    crate::pool::join(
+                        || layer_norm_rows_backward(x0, g0, wv, s0, gx0, gw0, gb0),
+                        || layer_norm_rows_backward(x1, g1, wv, s1, gx1, gw1, gb1),
                     );
                 }
-                if nw.req {
-                    axpy1(&mut self.grads[nw.off..nw.off + nw.len], gwacc);
-                }
-                if nb.req {
-                    axpy1(&mut self.grads[nb.off..nb.off + nb.len], gbacc);
+                let (acc0, acc1) = self.scratch[..4 * c].split_at(2 * c);
+                for part in [acc0, acc1].into_iter().take(if halves { 2 } else { 1 }) {
+                    let (gw, gb) = part.split_at(c);
+                    if nw.req {
+                        axpy1(&mut self.grads[nw.off..nw.off + nw.len], gw);
+                    }
+                    if nb.req {
+                        axpy1(&mut self.grads[nb.off..nb.off + nb.len], gb);
+                    }
                 }
             }
             _ => unreachable!("not a normalisation op: {op:?}"),

@@ -27,6 +27,18 @@ pub(super) struct GruRec {
     ghn: usize,
 }
 
+impl GruRec {
+    /// Calls `f` on every input of the unroll.
+    pub(super) fn for_inputs(&self, mut f: impl FnMut(Var)) {
+        for v in [self.x, self.h0, self.wih, self.whh, self.bih, self.bhh] {
+            f(v);
+        }
+        if let Some(r) = self.reset {
+            f(r);
+        }
+    }
+}
+
 impl Tape {
     /// A whole GRU unroll as one op (PyTorch `nn.GRU` gate layout `r, z, n` and semantics
     /// `n = tanh(W_in x + b_in + r ⊙ (W_hn h + b_hn))`, `h' = (1 − z) ⊙ n + z ⊙ h`).

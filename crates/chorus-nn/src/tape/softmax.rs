@@ -1,7 +1,7 @@
 //! Softmax and log-softmax over the last dim, and the row kernel shared with the entropy and
 //! Gumbel-softmax ops.
 
-use super::{Op, Tape, Var};
+use super::{par_rows, Op, Tape, Var, PAR_ROW_ELEMS};
 use crate::math;
 
 impl Tape {
@@ -20,12 +20,13 @@ impl Tape {
         let c = n.shape.last();
         let y = self.push(n.shape, n.req, Op::Softmax { x, log });
         let (lo, out) = self.split(y);
-        for (orow, xrow) in out
-            .chunks_exact_mut(c)
-            .zip(lo[n.off..n.off + n.len].chunks_exact(c))
-        {
-            softmax_row(xrow, orow, log);
-        }
+        let xs = &lo[n.off..n.off + n.len];
+        let rows = n.shape.rows();
+        par_rows(rows, [(out, c)], [(xs, c)], PAR_ROW_ELEMS, |[out], [xs]| {
+            for (orow, xrow) in out.chunks_exact_mut(c).zip(xs.chunks_exact(c)) {
+                softmax_row(xrow, orow, log);
+            }
+        });
         y
     }
 
@@ -40,23 +41,27 @@ impl Tape {
                 let (lo, hi) = self.grads.split_at_mut(ny.off);
                 let gy = &hi[..ny.len];
                 let gx = &mut lo[nx.off..nx.off + nx.len];
-                for ((gxr, gyr), yr) in gx
-                    .chunks_exact_mut(c)
-                    .zip(gy.chunks_exact(c))
-                    .zip(yv.chunks_exact(c))
-                {
-                    if log {
-                        let s: f32 = gyr.iter().sum();
-                        for j in 0..c {
-                            gxr[j] += gyr[j] - math::exp(yr[j]) * s;
-                        }
-                    } else {
-                        let s: f32 = gyr.iter().zip(yr).map(|(a, b)| a * b).sum();
-                        for j in 0..c {
-                            gxr[j] += yr[j] * (gyr[j] - s);
+                let rows = ny.shape.rows();
+                let ins = [(gy, c), (yv, c)];
+                par_rows(rows, [(gx, c)], ins, PAR_ROW_ELEMS, |[gx], [gy, yv]| {
+                    for ((gxr, gyr), yr) in gx
+                        .chunks_exact_mut(c)
+                        .zip(gy.chunks_exact(c))
+                        .zip(yv.chunks_exact(c))
+                    {
+                        if log {
+                            let s: f32 = gyr.iter().sum();
+                            for j in 0..c {
+                                gxr[j] += gyr[j] - math::exp(yr[j]) * s;
+                            }
+                        } else {
+                            let s: f32 = gyr.iter().zip(yr).map(|(a, b)| a * b).sum();
+                            for j in 0..c {
+                                gxr[j] += yr[j] * (gyr[j] - s);
+                            }
                         }
                     }
-                }
+                });
             }
             _ => unreachable!("not a softmax op: {op:?}"),
         }
