@@ -339,6 +339,8 @@ pub struct Tape {
     /// nothing.
     packed: Vec<f32>,
     frozen: bool,
+    /// The nodes `mark_linear_init` selected, for its check against views.
+    init_candidates: Vec<u32>,
     /// The two half-batch bias-gradient sums of a large linear layer's backward.
     colsum_parts: Vec<f32>,
     /// Per node, during a backward pass: the index of its last consumer (`u32::MAX`: none).
@@ -514,6 +516,7 @@ impl Tape {
             let last = &mut self.last_use;
             for_inputs(&self.vars, &op, |v| last[v.0 as usize] = idx as u32);
         }
+        self.init_candidates.clear();
         for idx in 0..=end {
             if let Op::Linear { x, w, b, .. } = self.ops[idx] {
                 let xi = x.0 as usize;
@@ -524,19 +527,23 @@ impl Tape {
                     && !matches!(self.ops[xi], Op::View)
                 {
                     self.linear_init[xi] = true;
+                    self.init_candidates.push(xi as u32);
                 }
             }
         }
-        // no view may overlap a skipped buffer (views are rare: a linear scan each)
+        // no view may overlap a skipped buffer (each view against the few candidates)
+        if self.init_candidates.is_empty() {
+            return;
+        }
         for (vi, op) in self.ops.iter().enumerate() {
             if !matches!(op, Op::View) {
                 continue;
             }
             let v = self.nodes[vi];
-            for (xi, skip) in self.linear_init.iter_mut().enumerate() {
-                let x = self.nodes[xi];
-                if *skip && v.off < x.off + x.len && x.off < v.off + v.len {
-                    *skip = false;
+            for &xi in &self.init_candidates {
+                let x = self.nodes[xi as usize];
+                if v.off < x.off + x.len && x.off < v.off + v.len {
+                    self.linear_init[xi as usize] = false;
                 }
             }
         }
