@@ -69,14 +69,7 @@ fn reference(k: &Case, act: Act) -> (Vec<f32>, Vec<f32>) {
     let off = |id: ParamId| k.p.info(id).offset;
     let (ox, ow, ob) = (off(k.x), off(k.w), off(k.b));
     // above the two-core threshold the bias gradient is summed over two fixed row halves
-    let mid = ROWS / 2 * OUT;
-    let (mut p0, mut p1) = (vec![0f32; OUT], vec![0f32; OUT]);
-    add_colsum(&g[..mid], &mut p0);
-    add_colsum(&g[mid..], &mut p1);
-    for (j, gb) in grads[ob..ob + OUT].iter_mut().enumerate() {
-        *gb += p0[j];
-        *gb += p1[j];
-    }
+    add_half_colsums(&g, &mut grads[ob..ob + OUT]);
     sgemm(
         false,
         false,
@@ -102,6 +95,20 @@ fn reference(k: &Case, act: Act) -> (Vec<f32>, Vec<f32>) {
         &mut grads[ow..ow + OUT * IN],
     );
     (y, grads)
+}
+
+/// `out += Σ rows` of the `[ROWS, out.len()]` matrix `g` as the engine sums it above its
+/// two-core threshold: the two row halves apart, then added to `out` first half first.
+fn add_half_colsums(g: &[f32], out: &mut [f32]) {
+    let n = out.len();
+    let mid = g.len() / n / 2 * n;
+    let (mut p0, mut p1) = (vec![0f32; n], vec![0f32; n]);
+    add_colsum(&g[..mid], &mut p0);
+    add_colsum(&g[mid..], &mut p1);
+    for (j, o) in out.iter_mut().enumerate() {
+        *o += p0[j];
+        *o += p1[j];
+    }
 }
 
 fn assert_same(what: &str, got: &[f32], want: &[f32]) {
@@ -285,13 +292,7 @@ fn layer_norm_and_plain_linear_at_ppo_size_equal_the_row_kernels() {
             want[off(lb) + j] += gb[j];
         }
     }
-    let (mut p0, mut p1) = (vec![0f32; OUT], vec![0f32; OUT]);
-    add_colsum(&gh[..half * OUT], &mut p0);
-    add_colsum(&gh[half * OUT..], &mut p1);
-    for j in 0..OUT {
-        want[off(b) + j] += p0[j];
-        want[off(b) + j] += p1[j];
-    }
+    add_half_colsums(&gh, &mut want[off(b)..off(b) + OUT]);
     let (ox, ow) = (off(x), off(w));
     sgemm(
         false,
