@@ -92,7 +92,7 @@ pub fn sgemm(
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if !ta && alpha == 1.0 && (beta == 0.0 || beta == 1.0) && k <= PACKED_MAX_K && has_avx512() {
+    if alpha == 1.0 && (beta == 0.0 || beta == 1.0) && takes_packed_path(ta, tb, m, n, k) {
         packed_sgemm(tb, m, n, k, a, b, beta == 1.0, c);
         return;
     }
@@ -142,7 +142,7 @@ pub fn sgemm_then(
     post: &RowPost<'_>,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if !ta && !(tb && (m <= 16 || n <= SMALL_N)) && k > 0 && k <= PACKED_MAX_K && has_avx512() {
+    if k > 0 && takes_packed_path(ta, tb, m, n, k) {
         assert!(a.len() >= m * k, "sgemm: A has {} < {}x{}", a.len(), m, k);
         assert!(b.len() >= k * n, "sgemm: B has {} < {}x{}", b.len(), k, n);
         assert!(c.len() >= m * n, "sgemm: C has {} < {}x{}", c.len(), m, n);
@@ -154,6 +154,14 @@ pub fn sgemm_then(
     }
     sgemm(ta, tb, m, n, k, 1.0, a, b, 0.0, c);
     crate::pool::par_halves(&mut c[..m * n], n.max(1), par_min, |part, _| post(part));
+}
+
+/// Whether [`sgemm`] sends `op(A) · op(B)` (with `alpha` 1, `beta` 0 or 1, `k` > 0) to the
+/// packed AVX-512 kernel: not a transposed `A` (the blocked kernel), not the dot-product path
+/// of few rows or few output columns, and a reduction short enough for packed panels.
+#[cfg(target_arch = "x86_64")]
+fn takes_packed_path(ta: bool, tb: bool, m: usize, n: usize, k: usize) -> bool {
+    !ta && !(tb && (m <= 16 || n <= SMALL_N)) && k <= PACKED_MAX_K && has_avx512()
 }
 
 /// Rows of `C` per block handed to [`sgemm_then`]'s `post`: a multiple of the 12-row
@@ -1221,18 +1229,10 @@ fn drive_portable(
     }
 }
 
-crate::multiversion! {
-    /// `out[j] += Σ_i g[i, j]` over the `rows` rows of a row-major `[rows, out.len()]` matrix
-    /// (bias gradients).
-    pub fn add_colsum(g: &[f32], out: &mut [f32]) {
-        let n = out.len();
-        if n == 0 {
-            return;
-        }
-        for row in g.chunks_exact(n) {
-            out.iter_mut().zip(row).for_each(|(o, v)| *o += v);
-        }
-    }
+/// `out[j] += Σ_i g[i, j]` over the `rows` rows of a row-major `[rows, out.len()]` matrix
+/// (bias gradients), each column in row order.
+pub fn add_colsum(g: &[f32], out: &mut [f32]) {
+    add_colsum_cols(g, out.len(), 0, out)
 }
 
 crate::multiversion! {

@@ -630,22 +630,12 @@ multiversion! {
         gb: &mut [f32],
     ) {
         let c = w.len();
-        let rows = x.len() / c;
-        match gx {
-            Some(gx) => {
-                for r in 0..rows {
-                    let (xr, gyr) = (&x[r * c..(r + 1) * c], &gy[r * c..(r + 1) * c]);
-                    let st = (stats[2 * r], stats[2 * r + 1]);
-                    ln_row_backward(xr, gyr, w, st, Some(&mut gx[r * c..(r + 1) * c]), gw, gb);
-                }
-            }
-            None => {
-                for r in 0..rows {
-                    let (xr, gyr) = (&x[r * c..(r + 1) * c], &gy[r * c..(r + 1) * c]);
-                    let st = (stats[2 * r], stats[2 * r + 1]);
-                    ln_row_backward(xr, gyr, w, st, None, gw, gb);
-                }
-            }
+        let mut gx = gx;
+        for r in 0..x.len() / c {
+            let (xr, gyr) = (&x[r * c..(r + 1) * c], &gy[r * c..(r + 1) * c]);
+            let st = (stats[2 * r], stats[2 * r + 1]);
+            let gxr = gx.as_deref_mut().map(|g| &mut g[r * c..(r + 1) * c]);
+            ln_row_backward(xr, gyr, w, st, gxr, gw, gb);
         }
     }
 }

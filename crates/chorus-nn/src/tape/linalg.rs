@@ -2,7 +2,7 @@
 //! either operand transposed, and the small batched matmul of the QMIX mixer.
 
 use super::{Op, Shape, Tape, Var, PAR_ELEMS};
-use crate::blas::{add_bias_rows, add_colsum, add_colsum_cols, sgemm, sgemm_then};
+use crate::blas::{add_bias_rows, add_colsum, add_colsum_cols, axpy1, sgemm, sgemm_then};
 use crate::math::{self, act_inplace, Act};
 
 impl Tape {
@@ -152,8 +152,7 @@ impl Tape {
                 if nx.req {
                     let wv = &self.vals[nw.off..nw.off + nw.len];
                     // written whole when this layer is x's last consumer (see `backward_seed`)
-                    let xi = x.0 as usize;
-                    let beta = if self.linear_init[xi] && self.last_use[xi] == y.0 {
+                    let beta = if self.grad_writer[x.0 as usize] == y.0 {
                         0.0
                     } else {
                         1.0
@@ -314,8 +313,8 @@ pub(super) fn par_colsum(g: &[f32], out: &mut [f32]) {
             || add_colsum(&g[..mid], p0),
             || add_colsum(&g[mid..rows * n], p1),
         );
-        out.iter_mut().zip(&*p0).for_each(|(o, v)| *o += v);
-        out.iter_mut().zip(&*p1).for_each(|(o, v)| *o += v);
+        axpy1(out, p0);
+        axpy1(out, p1);
         return;
     }
     if n < 16 || !crate::pool::can_fork() {
@@ -366,8 +365,8 @@ fn par_act_backward_colsum(
         || act_backward_colsum(gy0, y0, o0, p0, act),
         || act_backward_colsum(gy1, y1, o1, p1, act),
     );
-    gb.iter_mut().zip(&*p0).for_each(|(g, v)| *g += v);
-    gb.iter_mut().zip(&*p1).for_each(|(g, v)| *g += v);
+    axpy1(gb, p0);
+    axpy1(gb, p1);
 }
 
 crate::multiversion! {

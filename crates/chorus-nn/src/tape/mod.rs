@@ -339,15 +339,15 @@ pub struct Tape {
     /// nothing.
     packed: Vec<f32>,
     frozen: bool,
-    /// The nodes `mark_linear_init` selected, for its check against views.
-    init_candidates: Vec<u32>,
+    /// The `(node, linear layer)` pairs `mark_grad_writers` selected, for its check against
+    /// views.
+    init_candidates: Vec<(u32, u32)>,
     /// The two half-batch bias-gradient sums of a large linear layer's backward.
     colsum_parts: Vec<f32>,
-    /// Per node, during a backward pass: the index of its last consumer (`u32::MAX`: none).
-    last_use: Vec<u32>,
-    /// Per node, during a backward pass: whether its gradient is first written whole by the
-    /// linear layer that consumes it last (so it needs no zero fill; see `backward_seed`).
-    linear_init: Vec<bool>,
+    /// Per node, during a backward pass: the linear layer (its op index) that writes the
+    /// node's gradient whole before anything else touches it, so the buffer needs no zero fill;
+    /// `u32::MAX` for every other node (see `mark_grad_writers`).
+    grad_writer: Vec<u32>,
 }
 
 impl Tape {
@@ -468,9 +468,9 @@ impl Tape {
         if self.grads.len() < self.vals.len() {
             self.grads.resize(self.vals.len(), 0.0);
         }
-        self.mark_linear_init(out);
-        for (n, &skip) in self.nodes.iter().zip(&self.linear_init) {
-            if skip {
+        self.mark_grad_writers(out);
+        for (n, &writer) in self.nodes.iter().zip(&self.grad_writer) {
+            if writer != u32::MAX {
                 // written whole (beta = 0) by its linear consumer before anything reads it;
                 // poisoned in debug builds so a wrong skip shows up as NaN in the tests
                 if cfg!(debug_assertions) {
@@ -504,48 +504,44 @@ impl Tape {
     /// order) adds to it. Views share their source's memory, so no node a view overlaps
     /// qualifies, nor a view itself. At PPO minibatch sizes the fill of these activations'
     /// gradients was about 5% of an update, and the `beta = 1` products read them back.
-    fn mark_linear_init(&mut self, out: Var) {
-        let n = self.nodes.len();
-        self.last_use.clear();
-        self.last_use.resize(n, u32::MAX);
-        self.linear_init.clear();
-        self.linear_init.resize(n, false);
+    fn mark_grad_writers(&mut self, out: Var) {
+        // `grad_writer` first holds every node's last consumer, then only the selected ones
         let end = out.0 as usize;
-        for idx in 0..=end {
-            let op = self.ops[idx];
-            let last = &mut self.last_use;
-            for_inputs(&self.vars, &op, |v| last[v.0 as usize] = idx as u32);
+        let last = &mut self.grad_writer;
+        last.clear();
+        last.resize(self.nodes.len(), u32::MAX);
+        for (idx, op) in self.ops[..=end].iter().enumerate() {
+            for_inputs(&self.vars, op, |v| last[v.0 as usize] = idx as u32);
         }
         self.init_candidates.clear();
-        for idx in 0..=end {
-            if let Op::Linear { x, w, b, .. } = self.ops[idx] {
+        for (idx, op) in self.ops[..=end].iter().enumerate() {
+            if let Op::Linear { x, w, b, .. } = *op {
                 let xi = x.0 as usize;
-                if self.last_use[xi] == idx as u32
+                if self.grad_writer[xi] == idx as u32
                     && x != w
                     && b != Some(x)
                     && self.nodes[xi].req
                     && !matches!(self.ops[xi], Op::View)
                 {
-                    self.linear_init[xi] = true;
-                    self.init_candidates.push(xi as u32);
+                    self.init_candidates.push((xi as u32, idx as u32));
                 }
             }
         }
         // no view may overlap a skipped buffer (each view against the few candidates)
-        if self.init_candidates.is_empty() {
-            return;
-        }
         for (vi, op) in self.ops.iter().enumerate() {
-            if !matches!(op, Op::View) {
+            if !matches!(op, Op::View) || self.init_candidates.is_empty() {
                 continue;
             }
             let v = self.nodes[vi];
-            for &xi in &self.init_candidates {
-                let x = self.nodes[xi as usize];
-                if v.off < x.off + x.len && x.off < v.off + v.len {
-                    self.linear_init[xi as usize] = false;
-                }
-            }
+            let nodes = &self.nodes;
+            self.init_candidates.retain(|&(xi, _)| {
+                let x = nodes[xi as usize];
+                !(v.off < x.off + x.len && x.off < v.off + v.len)
+            });
+        }
+        self.grad_writer.fill(u32::MAX);
+        for &(xi, writer) in &self.init_candidates {
+            self.grad_writer[xi as usize] = writer;
         }
     }
 

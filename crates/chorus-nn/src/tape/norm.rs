@@ -102,9 +102,6 @@ impl Tape {
                 let c = nx.shape.last();
                 let rows = nx.shape.rows();
                 let wv = &self.vals[nw.off..nw.off + nw.len];
-                if self.scratch.len() < 2 * c {
-                    self.scratch.resize(2 * c, 0.0);
-                }
                 if self.scratch.len() < 4 * c {
                     self.scratch.resize(4 * c, 0.0);
                 }
