@@ -93,7 +93,7 @@ pub fn sgemm(
     }
     #[cfg(target_arch = "x86_64")]
     if alpha == 1.0 && (beta == 0.0 || beta == 1.0) && takes_packed_path(ta, tb, m, n, k) {
-        packed_sgemm(tb, m, n, k, a, b, beta == 1.0, c);
+        packed_sgemm(tb, m, n, k, a, b, beta == 1.0, c, None);
         return;
     }
     let (rsa, csa) = if ta { (1, m as isize) } else { (k as isize, 1) };
@@ -149,7 +149,7 @@ pub fn sgemm_then(
         if m == 0 || n == 0 {
             return;
         }
-        packed_sgemm_then(tb, m, n, k, a, b, false, c, Some(post));
+        packed_sgemm(tb, m, n, k, a, b, false, c, Some(post));
         return;
     }
     sgemm(ta, tb, m, n, k, 1.0, a, b, 0.0, c);
@@ -188,26 +188,11 @@ const PACKED_MAX_K: usize = 512;
 
 /// `C = A · op(B) (+ C)` through [`pack_nn`]/[`pack_nt`] into a thread-local buffer and the
 /// packed microkernels: no allocation once warm (matrixmultiply allocates per call), AVX-512
-/// where available, and both cores by row halves for large products.
+/// where available, and both cores by row halves for large products; with `post`, run on
+/// blocks of finished rows (see [`sgemm_then`]).
 #[allow(clippy::too_many_arguments)]
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 fn packed_sgemm(
-    tb: bool,
-    m: usize,
-    n: usize,
-    k: usize,
-    a: &[f32],
-    b: &[f32],
-    acc: bool,
-    c: &mut [f32],
-) {
-    packed_sgemm_then(tb, m, n, k, a, b, acc, c, None)
-}
-
-/// [`packed_sgemm`], with `post` run on blocks of finished rows (see [`sgemm_then`]).
-#[allow(clippy::too_many_arguments)]
-#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
-fn packed_sgemm_then(
     tb: bool,
     m: usize,
     n: usize,
