@@ -149,12 +149,17 @@ fn fused_linear_equals_the_unfused_primitives_on_one_and_two_threads() {
 /// its gradient first, the other must add to it), a hidden layer feeds only the next linear
 /// layer (its gradient buffer is left unzeroed and written with `beta = 0`), and a hidden
 /// layer feeds a linear layer and then, through a reshaped view, a sum (the view shares its
-/// buffer, so it must be zero-filled and added to). With `guard`, a zero-weighted sum of every
-/// linear input comes last, so no linear layer is its input's last consumer and every
-/// gradient takes the zero-filled, accumulating path: the reference.
+/// buffer, so it must be zero-filled and added to). A ReLU layer feeds a layer norm and then a
+/// sum (the norm is not its last consumer: it must add to the zero-filled gradient), and that
+/// norm feeds a sum and then a second norm (the second norm, its last consumer, writes the
+/// gradient with `=` and the sum adds to it afterwards). With `guard`, a zero-weighted sum of
+/// every linear and norm input comes last, so no linear layer or norm is its input's last
+/// consumer and every gradient takes the zero-filled, accumulating path, and each norm reads
+/// a private copy of its input: the reference.
 fn shared_graph(t: &mut Tape, p: &Params, ids: &[ParamId], c: &[f32], guard: bool) -> Var {
     let v: Vec<Var> = ids.iter().map(|&id| t.param(p, id)).collect();
     let (x, w1, b1, w2, b2, w3, w4) = (v[0], v[1], v[2], v[3], v[4], v[5], v[6]);
+    let (w5, b5, g3, e3, g4, e4) = (v[7], v[8], v[9], v[10], v[11], v[12]);
     let sx = t.sum(x);
     let h1 = t.linear(x, w1, Some(b1), Act::Tanh);
     let h2 = t.linear(h1, w2, Some(b2), Act::Relu);
@@ -162,16 +167,29 @@ fn shared_graph(t: &mut Tape, p: &Params, ids: &[ParamId], c: &[f32], guard: boo
     let o = t.linear(h2, w4, None, Act::None);
     let hv = t.reshape(h2, &[ROWS * OUT]);
     let sh = t.sum(hv);
-    let so = t.input(c, &[ROWS, 3]);
+    let h3 = t.linear(x, w5, Some(b5), Act::Relu);
+    // the reference feeds each norm a copy (`· 1`, exact) that has no other consumer, so its
+    // gradients never depend on when a norm may write instead of add
+    let copy = |t: &mut Tape, v: Var| if guard { t.scale(v, 1.0) } else { v };
+    let h3n = copy(t, h3);
+    let n3 = t.layer_norm(h3n, g3, e3, 1e-5);
+    let sh3 = t.sum(h3);
+    let sn3 = t.sum(n3);
+    let n3n = copy(t, n3);
+    let n4 = t.layer_norm(n3n, g4, e4, 1e-5);
+    let cn = t.input(&c[ROWS * 3..], &[ROWS, OUT]);
+    let mn = t.mul(n4, cn);
+    let sn = t.sum(mn);
+    let so = t.input(&c[..ROWS * 3], &[ROWS, 3]);
     let m = t.mul(o, so);
     let a = t.sum(m);
     let s = t.sum(side);
     let mut l = t.add(a, s);
-    for part in [sx, sh] {
+    for part in [sx, sh, sh3, sn3, sn] {
         l = t.add(l, part);
     }
     if guard {
-        for inp in [x, h1, h2] {
+        for inp in [x, h1, h2, h3, n3] {
             let z = t.scale(inp, 0.0);
             let z = t.sum(z);
             l = t.add(l, z);
@@ -184,7 +202,7 @@ fn shared_graph(t: &mut Tape, p: &Params, ids: &[ParamId], c: &[f32], guard: boo
 fn skipped_zero_fills_give_the_gradients_of_the_accumulating_path() {
     let mut rng = Rng::new(7);
     let mut p = Params::new();
-    let shapes: [(&str, &[usize]); 7] = [
+    let shapes: [(&str, &[usize]); 13] = [
         ("x", &[ROWS, IN]),
         ("w1", &[OUT, IN]),
         ("b1", &[OUT]),
@@ -192,6 +210,12 @@ fn skipped_zero_fills_give_the_gradients_of_the_accumulating_path() {
         ("b2", &[OUT]),
         ("w3", &[5, IN]),
         ("w4", &[3, OUT]),
+        ("w5", &[OUT, IN]),
+        ("b5", &[OUT]),
+        ("g3", &[OUT]),
+        ("e3", &[OUT]),
+        ("g4", &[OUT]),
+        ("e4", &[OUT]),
     ];
     let ids: Vec<ParamId> = shapes.iter().map(|(n, s)| p.add(n, s)).collect();
     let fill = |p: &mut Params, rng: &mut Rng| {
@@ -200,7 +224,7 @@ fn skipped_zero_fills_give_the_gradients_of_the_accumulating_path() {
             p.get_mut(id).copy_from_slice(&v);
         }
     };
-    let c = rand_vec(&mut rng, ROWS * 3);
+    let c = rand_vec(&mut rng, ROWS * (3 + OUT));
     let grads = |t: &mut Tape, p: &mut Params, guard: bool| {
         t.reset();
         let l = shared_graph(t, p, &ids, &c, guard);

@@ -339,13 +339,13 @@ pub struct Tape {
     /// nothing.
     packed: Vec<f32>,
     frozen: bool,
-    /// The `(node, linear layer)` pairs `mark_grad_writers` selected, for its check against
+    /// The `(node, writer op)` pairs `mark_grad_writers` selected, for its check against
     /// views.
     init_candidates: Vec<(u32, u32)>,
     /// The two half-batch bias-gradient sums of a large linear layer's backward.
     colsum_parts: Vec<f32>,
-    /// Per node, during a backward pass: the linear layer (its op index) that writes the
-    /// node's gradient whole before anything else touches it, so the buffer needs no zero fill;
+    /// Per node, during a backward pass: the linear layer or layer norm (its op index) that
+    /// writes the node's gradient whole before anything else touches it, so the buffer needs no zero fill;
     /// `u32::MAX` for every other node (see `mark_grad_writers`).
     grad_writer: Vec<u32>,
 }
@@ -471,7 +471,7 @@ impl Tape {
         self.mark_grad_writers(out);
         for (n, &writer) in self.nodes.iter().zip(&self.grad_writer) {
             if writer != u32::MAX {
-                // written whole (beta = 0) by its linear consumer before anything reads it;
+                // written whole by its linear or layer-norm consumer before anything reads it;
                 // poisoned in debug builds so a wrong skip shows up as NaN in the tests
                 if cfg!(debug_assertions) {
                     self.grads[n.off..n.off + n.len].fill(f32::NAN);
@@ -499,9 +499,9 @@ impl Tape {
     }
 
     /// Finds the nodes whose gradient buffer the backward pass up to `out` may leave unzeroed:
-    /// the data input `x` of a linear layer that is `x`'s last consumer, whose backward then
-    /// writes `dx` with `beta = 0` before any other consumer (processed later, in reverse
-    /// order) adds to it. Views share their source's memory, so no node a view overlaps
+    /// the data input `x` of a linear layer or layer norm that is `x`'s last consumer, whose
+    /// backward then writes `dx` whole (`beta = 0`; the layer norm with `=` instead of `+=`)
+    /// before any other consumer (processed later, in reverse order) adds to it. Views share their source's memory, so no node a view overlaps
     /// qualifies, nor a view itself. At PPO minibatch sizes the fill of these activations'
     /// gradients was about 5% of an update, and the `beta = 1` products read them back.
     fn mark_grad_writers(&mut self, out: Var) {
@@ -515,16 +515,18 @@ impl Tape {
         }
         self.init_candidates.clear();
         for (idx, op) in self.ops[..=end].iter().enumerate() {
-            if let Op::Linear { x, w, b, .. } = *op {
-                let xi = x.0 as usize;
-                if self.grad_writer[xi] == idx as u32
-                    && x != w
-                    && b != Some(x)
-                    && self.nodes[xi].req
-                    && !matches!(self.ops[xi], Op::View)
-                {
-                    self.init_candidates.push((xi as u32, idx as u32));
-                }
+            let (x, writes) = match *op {
+                Op::Linear { x, w, b, .. } => (x, x != w && b != Some(x)),
+                Op::LayerNorm { x, w, b, .. } => (x, x != w && x != b),
+                _ => continue,
+            };
+            let xi = x.0 as usize;
+            if writes
+                && self.grad_writer[xi] == idx as u32
+                && self.nodes[xi].req
+                && !matches!(self.ops[xi], Op::View)
+            {
+                self.init_candidates.push((xi as u32, idx as u32));
             }
         }
         // no view may overlap a skipped buffer (each view against the few candidates)

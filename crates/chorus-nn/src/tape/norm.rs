@@ -112,11 +112,13 @@ impl Tape {
                 let (lo, hi) = self.grads.split_at_mut(ny.off);
                 let gy = &hi[..ny.len];
                 let gx = nx.req.then(|| &mut lo[nx.off..nx.off + nx.len]);
+                // written, not added to, when this norm is x's last consumer (`backward_seed`)
+                let write = self.grad_writer[x.0 as usize] == y.0;
                 let halves = rows >= 2 && rows * c >= PAR_ELEMS;
                 let (acc0, acc1) = acc.split_at_mut(2 * c);
                 if !halves {
                     let (gw, gb) = acc0.split_at_mut(c);
-                    layer_norm_rows_backward(xs, gy, wv, st, gx, gw, gb);
+                    layer_norm_rows_backward(xs, gy, wv, st, gx, write, gw, gb);
                 } else {
                     // Two fixed halves of the rows, each with its own `w`/`b` sums (added
                     // first half first below), on both cores when free: the floats do not
@@ -134,8 +136,8 @@ impl Tape {
                     };
                     let ((gw0, gb0), (gw1, gb1)) = (acc0.split_at_mut(c), acc1.split_at_mut(c));
                     crate::pool::join(
-                        || layer_norm_rows_backward(x0, g0, wv, s0, gx0, gw0, gb0),
-                        || layer_norm_rows_backward(x1, g1, wv, s1, gx1, gw1, gb1),
+                        || layer_norm_rows_backward(x0, g0, wv, s0, gx0, write, gw0, gb0),
+                        || layer_norm_rows_backward(x1, g1, wv, s1, gx1, write, gw1, gb1),
                     );
                 }
                 let (acc0, acc1) = self.scratch[..4 * c].split_at(2 * c);
