@@ -1,7 +1,8 @@
 //! The fused paths of the linear layer at PPO minibatch sizes (above the two-core threshold):
 //! the forward's bias + activation applied per block as the GEMM finishes it, the backward's
-//! activation derivative and bias gradient in one pass, and the input gradient written with
-//! `beta = 0` by its last consumer without a zero fill. Each must give the same floats as the
+//! activation derivative and bias gradient in one pass, and an input gradient written whole,
+//! without a zero fill, by its last consumer (a linear layer with `beta = 0`, a layer norm
+//! with `=`). Each must give the same floats as the
 //! unfused reference built from the engine's primitives, on one thread or two, and a reused
 //! tape (whose gradient arena holds the previous pass's numbers) must give the same gradients
 //! as a fresh one.
