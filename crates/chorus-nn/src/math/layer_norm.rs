@@ -22,8 +22,7 @@ fn sum_lanes(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     s
 }
 
-/// The row kernel of [`layer_norm_row`] (inlined into each multiversioned caller, so one
-/// dispatch covers a whole batch of rows in [`layer_norm_rows`]).
+/// The row kernel of [`layer_norm_row`] and of the portable row loop (inlined into each).
 #[inline(always)]
 fn ln_row(x: &[f32], w: &[f32], b: &[f32], eps: f32, out: &mut [f32]) -> (f32, f32) {
     let c = x.len() as f32;
@@ -506,8 +505,9 @@ mod tests {
 
     /// The dispatched kernels (AVX2 where the CPU has it) give the portable kernels' floats
     /// bit for bit, forward and backward (with and without an input gradient, accumulating
-    /// into non-zero gradients or writing the input gradient), at widths with and without a remainder past the last
-    /// 8-column chunk and row counts with and without a remainder past the last 4-row block.
+    /// into non-zero gradients or writing the input gradient), at widths with and without a
+    /// remainder past the last 8-column chunk and row counts with and without a remainder past
+    /// the last 4-row block.
     #[test]
     fn row_kernels_match_the_portable_ones_bit_for_bit() {
         for c in [1usize, 3, 8, 13, 27, 64, 67, 108] {

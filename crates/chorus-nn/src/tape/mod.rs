@@ -345,8 +345,8 @@ pub struct Tape {
     /// The two half-batch bias-gradient sums of a large linear layer's backward.
     colsum_parts: Vec<f32>,
     /// Per node, during a backward pass: the linear layer or layer norm (its op index) that
-    /// writes the node's gradient whole before anything else touches it, so the buffer needs no zero fill;
-    /// `u32::MAX` for every other node (see `mark_grad_writers`).
+    /// writes the node's gradient whole before anything else touches it, so the buffer needs
+    /// no zero fill; `u32::MAX` for every other node (see `mark_grad_writers`).
     grad_writer: Vec<u32>,
 }
 
@@ -501,9 +501,10 @@ impl Tape {
     /// Finds the nodes whose gradient buffer the backward pass up to `out` may leave unzeroed:
     /// the data input `x` of a linear layer or layer norm that is `x`'s last consumer, whose
     /// backward then writes `dx` whole (`beta = 0`; the layer norm with `=` instead of `+=`)
-    /// before any other consumer (processed later, in reverse order) adds to it. Views share their source's memory, so no node a view overlaps
-    /// qualifies, nor a view itself. At PPO minibatch sizes the fill of these activations'
-    /// gradients was about 5% of an update, and the `beta = 1` products read them back.
+    /// before any other consumer (processed later, in reverse order) adds to it. Views share
+    /// their source's memory, so no node a view overlaps qualifies, nor a view itself. At PPO
+    /// minibatch sizes the fill of these activations' gradients was about 5% of an update, and
+    /// the `beta = 1` products read them back.
     fn mark_grad_writers(&mut self, out: Var) {
         // `grad_writer` first holds every node's last consumer, then only the selected ones
         let end = out.0 as usize;
