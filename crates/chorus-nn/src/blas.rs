@@ -51,9 +51,7 @@ pub fn sgemm(
     beta: f32,
     c: &mut [f32],
 ) {
-    assert!(a.len() >= m * k, "sgemm: A has {} < {}x{}", a.len(), m, k);
-    assert!(b.len() >= k * n, "sgemm: B has {} < {}x{}", b.len(), k, n);
-    assert!(c.len() >= m * n, "sgemm: C has {} < {}x{}", c.len(), m, n);
+    assert_sizes(m, n, k, a, b, c);
     if m == 0 || n == 0 {
         return;
     }
@@ -118,6 +116,14 @@ pub fn sgemm(
     unsafe { g.run_par() }
 }
 
+/// The operands hold at least `m × k`, `k × n` and `m × n` values (the kernels index them
+/// unchecked, so a short slice must stop here).
+fn assert_sizes(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &[f32]) {
+    assert!(a.len() >= m * k, "sgemm: A has {} < {}x{}", a.len(), m, k);
+    assert!(b.len() >= k * n, "sgemm: B has {} < {}x{}", b.len(), k, n);
+    assert!(c.len() >= m * n, "sgemm: C has {} < {}x{}", c.len(), m, n);
+}
+
 /// A pass over whole rows of a product's output (see [`sgemm_then`]).
 pub type RowPost<'a> = dyn Fn(&mut [f32]) + Sync + 'a;
 
@@ -143,9 +149,7 @@ pub fn sgemm_then(
 ) {
     #[cfg(target_arch = "x86_64")]
     if k > 0 && takes_packed_path(ta, tb, m, n, k) {
-        assert!(a.len() >= m * k, "sgemm: A has {} < {}x{}", a.len(), m, k);
-        assert!(b.len() >= k * n, "sgemm: B has {} < {}x{}", b.len(), k, n);
-        assert!(c.len() >= m * n, "sgemm: C has {} < {}x{}", c.len(), m, n);
+        assert_sizes(m, n, k, a, b, c);
         if m == 0 || n == 0 {
             return;
         }

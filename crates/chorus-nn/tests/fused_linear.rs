@@ -71,30 +71,7 @@ fn reference(k: &Case, act: Act) -> (Vec<f32>, Vec<f32>) {
     let (ox, ow, ob) = (off(k.x), off(k.w), off(k.b));
     // above the two-core threshold the bias gradient is summed over two fixed row halves
     add_half_colsums(&g, &mut grads[ob..ob + OUT]);
-    sgemm(
-        false,
-        false,
-        ROWS,
-        IN,
-        OUT,
-        1.0,
-        &g,
-        wv,
-        1.0,
-        &mut grads[ox..ox + ROWS * IN],
-    );
-    sgemm(
-        true,
-        false,
-        OUT,
-        IN,
-        ROWS,
-        1.0,
-        &g,
-        xv,
-        1.0,
-        &mut grads[ow..ow + OUT * IN],
-    );
+    add_linear_grads(&g, xv, wv, &mut grads, ox, ow);
     (y, grads)
 }
 
@@ -110,6 +87,15 @@ fn add_half_colsums(g: &[f32], out: &mut [f32]) {
         *o += p0[j];
         *o += p1[j];
     }
+}
+
+/// A `[ROWS, IN] → [ROWS, OUT]` linear layer's input and weight gradients from its
+/// pre-activation gradient `g`, added (`beta = 1`) into `grads` at offsets `ox` and `ow`.
+fn add_linear_grads(g: &[f32], x: &[f32], w: &[f32], grads: &mut [f32], ox: usize, ow: usize) {
+    let gx = &mut grads[ox..ox + ROWS * IN];
+    sgemm(false, false, ROWS, IN, OUT, 1.0, g, w, 1.0, gx);
+    let gw = &mut grads[ow..ow + OUT * IN];
+    sgemm(true, false, OUT, IN, ROWS, 1.0, g, x, 1.0, gw);
 }
 
 fn assert_same(what: &str, got: &[f32], want: &[f32]) {
@@ -318,31 +304,7 @@ fn layer_norm_and_plain_linear_at_ppo_size_equal_the_row_kernels() {
         }
     }
     add_half_colsums(&gh, &mut want[off(b)..off(b) + OUT]);
-    let (ox, ow) = (off(x), off(w));
-    sgemm(
-        false,
-        false,
-        ROWS,
-        IN,
-        OUT,
-        1.0,
-        &gh,
-        p.get(w),
-        1.0,
-        &mut want[ox..ox + ROWS * IN],
-    );
-    sgemm(
-        true,
-        false,
-        OUT,
-        IN,
-        ROWS,
-        1.0,
-        &gh,
-        p.get(x),
-        1.0,
-        &mut want[ow..ow + OUT * IN],
-    );
+    add_linear_grads(&gh, p.get(x), p.get(w), &mut want, off(x), off(w));
     let (y2, g2) = run(&mut p);
     assert_same("layer norm forward, two threads", &y2, &y);
     assert_same("gradients, two threads", &g2, &want);
