@@ -660,3 +660,67 @@ fn language_dataset_with_frozen_k_solves_the_referential_game() {
     assert!(ret >= 0.9, "return {ret}");
     assert!(acc >= 0.9, "exact match {acc}");
 }
+
+/// Splitting the agents of a variant whose agents share nothing in the update over the two
+/// cores (one tape each, `Mappo::set_agent_parallel`, on by default) gives the one-tape
+/// path's floats: three updates of 2 epochs × 2 minibatches, with value normalisation and
+/// dynamic weights, end with bit-identical parameters, gradients and statistics either way —
+/// No-Comm and Observations with 4 predators, No-Comm on `simple_spread`'s 3 agents (one on
+/// this core, two on the other) with the current-loss weights. On a one-core machine both
+/// runs take the one-tape path and this shows nothing.
+#[test]
+fn agent_parallel_update_matches_the_one_tape_update() {
+    let base = MappoConfig {
+        hidden: 16,
+        n_envs: 6,
+        rollout_len: 20,
+        epochs: 2,
+        minibatches: 2,
+        warmup_steps: 0,
+        value_norm: true,
+        dynamic_weights: true,
+        ..MappoConfig::default()
+    };
+    let cases = [
+        ("predator_prey", "thesis-9x9", Comm::NoComm, base.clone()),
+        (
+            "predator_prey",
+            "thesis-9x9",
+            Comm::Observations,
+            base.clone(),
+        ),
+        (
+            "simple_spread",
+            "v3",
+            Comm::NoComm,
+            MappoConfig {
+                dynamic_weights_current: true,
+                ..base.clone()
+            },
+        ),
+    ];
+    for (env, preset, comm, cfg) in cases {
+        let run = |parallel: bool| {
+            let mut tr = trainer_comm(env, preset, cfg.clone(), comm, 3);
+            tr.learner.set_agent_parallel(parallel);
+            let mut eps = Vec::new();
+            let mut stats = Vec::new();
+            for _ in 0..3 {
+                stats.push(tr.train_rollout(&mut eps).unwrap());
+            }
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let p = &tr.learner.params;
+            (stats, bits(&p.data), bits(&p.grad), eps)
+        };
+        let (split, one) = (run(true), run(false));
+        assert_eq!(split.0, one.0, "{env} {comm:?}: statistics");
+        let differ = split.1.iter().zip(&one.1).filter(|(a, b)| a != b).count();
+        assert_eq!(differ, 0, "{env} {comm:?}: {differ} parameters differ");
+        assert!(split.2 == one.2, "{env} {comm:?}: gradients differ");
+        assert!(
+            split.2.iter().any(|&g| g != 0),
+            "{env} {comm:?}: no gradient"
+        );
+        assert_eq!(split.3, one.3, "{env} {comm:?}: episodes");
+    }
+}

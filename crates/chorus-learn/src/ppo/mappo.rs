@@ -18,6 +18,10 @@
 //!
 //! The actor and critic learning rate is × `warmup_factor` while fewer than `warmup_steps`
 //! environment steps have been collected (Table B.1: ×0.01 for 50 000 steps).
+//!
+//! Where no agent's part of the update reads another's (separate networks, no messages
+//! between agents: No-Comm, Observations), a minibatch runs half of the agents on a second
+//! tape on the other core, with the same floats as one tape.
 
 use chorus_nn::layers::{Linear, LnGru, LnMlp, WeightInit};
 use chorus_nn::optim::{clip_grad_norm, clip_grad_norm_multi, Adam, AdamConfig, Optimizer};
@@ -607,9 +611,10 @@ pub struct Mappo {
     mb_cont: Vec<f32>,
     mb_h: Vec<f32>,
     mb_hc: Vec<f32>,
-    mb_hm: Vec<f32>,
-    mb_act: Vec<u32>,
-    mb_f: [Vec<f32>; 4],
+    sc: AgentScratch,
+    /// The second core's share of [`Mappo::minibatch_by_agents`] (made on first use).
+    side: Option<Box<Side>>,
+    agent_parallel: bool,
     msgs: Vec<u32>,
     tokens: Vec<u32>,
     lengths: Vec<usize>,
@@ -619,6 +624,276 @@ pub struct Mappo {
     denorm_final: Vec<f32>,
     probs: Vec<f64>,
     items: Vec<u32>,
+}
+
+/// What every agent's part of a minibatch reads: the rollout, the minibatch's environments and
+/// their joint observations `[T·b, N, stride]`.
+struct Batch<'a> {
+    roll: &'a Rollout,
+    envs: &'a [usize],
+    obs: &'a [f32],
+    n: usize,
+    h: usize,
+}
+
+/// Buffers an agent's part of a minibatch fills (one set per core).
+#[derive(Debug, Default)]
+struct AgentScratch {
+    x_obs: Vec<f32>,
+    joint: Vec<f32>,
+    msg: Vec<f32>,
+    h: Vec<f32>,
+    hc: Vec<f32>,
+    hm: Vec<f32>,
+    act: Vec<u32>,
+    f: [Vec<f32>; 4],
+}
+
+/// The second core's tape, scratch and gradient store ([`Mappo::minibatch_by_agents`]).
+struct Side {
+    tape: Tape,
+    sc: AgentScratch,
+    /// A store laid out like the learner's; only its gradients are used.
+    grads: Params,
+}
+
+impl Side {
+    fn new(p: &Params) -> Side {
+        Side {
+            tape: Tape::new(),
+            sc: AgentScratch::default(),
+            grads: p.clone(),
+        }
+    }
+}
+
+/// An agent's encodings of the minibatch's sequences `[T·b, ·]`.
+#[derive(Clone, Copy)]
+struct Encoded {
+    obs: Var,
+    joint: Var,
+    /// The context `c_comm` (speakers).
+    ctx: Option<Var>,
+}
+
+/// An agent's terms of the minibatch loss and their statistics.
+struct AgentTerms {
+    /// `L_actor − c_H·H` and its value.
+    actor: Var,
+    actor_val: f32,
+    /// `L_value` and its value.
+    value: Var,
+    value_val: f32,
+    actor_loss: f64,
+    value_loss: f64,
+    entropy: f64,
+    clip_frac: f64,
+}
+
+impl AgentTerms {
+    fn add_to(&self, st: &mut MappoStats) {
+        st.clip_frac += self.clip_frac;
+        st.actor_loss += self.actor_loss;
+        st.value_loss += self.value_loss;
+        st.entropy += self.entropy;
+    }
+}
+
+/// Agent `i`'s recurrent states at the rollout's start, one row per minibatch environment.
+fn h0_rows(src: &[f32], mb: &Batch, i: usize, out: &mut Vec<f32>) {
+    out.clear();
+    for &env in mb.envs {
+        let o = (i * mb.roll.n_envs + env) * mb.h;
+        out.extend_from_slice(&src[o..o + mb.h]);
+    }
+}
+
+/// Records agent `i`'s encoders over the minibatch's whole sequences: the actor's
+/// observation encoder, the critic's joint-observation encoder and a speaker's context.
+#[allow(clippy::too_many_arguments)]
+fn encode_agent(
+    tp: &mut Tape,
+    p: &Params,
+    nt: &Nets,
+    cn: Option<&CommNets>,
+    layout: &MappoLayout,
+    share: bool,
+    mb: &Batch,
+    cont: Var,
+    i: usize,
+    sc: &mut AgentScratch,
+) -> Encoded {
+    let (t_len, b, h) = (mb.roll.t_len, mb.envs.len(), mb.h);
+    let rows = t_len * b;
+    h0_rows(&mb.roll.h0.actor, mb, i, &mut sc.h);
+    h0_rows(&mb.roll.h0.critic, mb, i, &mut sc.hc);
+    Mappo::actor_input(layout, share, mb.obs, rows, i, &mut sc.x_obs);
+    let sid = share.then_some(i);
+    Mappo::critic_input(layout, sid, mb.obs, rows, &mut sc.joint);
+    let x = tp.input(&sc.x_obs, &[rows, sc.x_obs.len() / rows]);
+    let x = nt.obs_in.forward(tp, p, x);
+    let x = tp.reshape(x, &[t_len, b, h]);
+    let ha = tp.input(&sc.h, &[b, h]);
+    let (_, y) = nt.obs_rnn.forward(tp, p, x, ha, Some(cont));
+    let obs = tp.reshape(y, &[rows, h]);
+    let xj = tp.input(&sc.joint, &[rows, sc.joint.len() / rows]);
+    let xj = nt.joint_in.forward(tp, p, xj);
+    let xj = tp.reshape(xj, &[t_len, b, h]);
+    let hc = tp.input(&sc.hc, &[b, h]);
+    let (_, yc) = nt.joint_rnn.forward(tp, p, xj, hc, Some(cont));
+    let joint = tp.reshape(yc, &[rows, h]);
+    let ctx = cn
+        .and_then(|c| c.comm_in.as_ref())
+        .map(|ci| ci.forward(tp, p, obs));
+    Encoded { obs, joint, ctx }
+}
+
+/// Records agent `i`'s policy and value heads on its encodings (and on the received message
+/// `msg`, when it has a communication encoder) and its PPO terms (eq. 2.23); normalises its
+/// returns with `vn` first when `value_norm`.
+#[allow(clippy::too_many_arguments)]
+fn agent_terms(
+    tp: &mut Tape,
+    p: &Params,
+    nt: &Nets,
+    cn: Option<&CommNets>,
+    cfg: &MappoConfig,
+    comm: Comm,
+    mb: &Batch,
+    cont: Var,
+    i: usize,
+    msg: Option<Var>,
+    enc: Encoded,
+    vn: &mut ValueNorm,
+    sc: &mut AgentScratch,
+) -> AgentTerms {
+    let (n, t_len, e_all, b, h) = (mb.n, mb.roll.t_len, mb.roll.n_envs, mb.envs.len(), mb.h);
+    let rows = t_len * b;
+    let clip = cfg.clip as f32;
+    let roll = mb.roll;
+    // per-sample targets [T, b]
+    let gather = |src: &[f32], out: &mut Vec<f32>| {
+        out.clear();
+        for t in 0..t_len {
+            for &env in mb.envs {
+                out.push(src[(t * e_all + env) * n + i]);
+            }
+        }
+    };
+    let [old_logp, adv, ret, old_v] = &mut sc.f;
+    gather(&roll.logp, old_logp);
+    gather(&roll.adv, adv);
+    gather(&roll.ret, ret);
+    gather(&roll.values[..t_len * e_all * n], old_v);
+    sc.act.clear();
+    for t in 0..t_len {
+        for &env in mb.envs {
+            sc.act.push(roll.actions[(t * e_all + env) * n + i]);
+        }
+    }
+    if cfg.value_norm {
+        vn.update(ret);
+        vn.normalize(ret);
+    }
+    let (ya, yc) = match (msg, cn.and_then(|c| c.comm_enc.as_ref())) {
+        (Some(m), Some(ce)) => {
+            h0_rows(&roll.h0.comm, mb, i, &mut sc.hm);
+            let d = tp.shape(m).last();
+            let m = tp.reshape(m, &[t_len, b, d]);
+            let hm = tp.input(&sc.hm, &[b, h]);
+            let (_, cs) = ce.forward(tp, p, m, hm, Some(cont));
+            let cs = tp.reshape(cs, &[rows, h]);
+            // Emergent-Discrete: the critic reads the heard message but its value loss
+            // does not shape it (see `Comm::EmergentDiscrete`)
+            let cv = if comm == Comm::EmergentDiscrete {
+                tp.detach(cs)
+            } else {
+                cs
+            };
+            (tp.concat(&[cs, enc.obs]), tp.concat(&[cv, enc.joint]))
+        }
+        _ => (enc.obs, enc.joint),
+    };
+    let y = nt.act_head.forward(tp, p, ya);
+    let logits = nt.act_out.forward(tp, p, y, Act::None);
+    let lp = tp.log_softmax(logits);
+    let acts = tp.ids(&sc.act);
+    let logp = tp.gather(lp, acts);
+    let (surr, ratio) = clipped_surrogate(tp, logp, old_logp, adv, clip);
+    let actor = tp.scale(surr, -1.0);
+    let ent = tp.entropy(logits);
+    let ent = tp.mean(ent);
+    let clip_frac = tp
+        .value(ratio)
+        .iter()
+        .filter(|&&r| (r - 1.0).abs() > clip)
+        .count() as f64
+        / rows as f64;
+    let yc = nt.val_head.forward(tp, p, yc);
+    let v = nt.val_out.forward(tp, p, yc, Act::None);
+    let v = tp.reshape(v, &[rows]);
+    let value = value_loss(tp, v, old_v, ret, clip, cfg.huber_delta as f32);
+    let (actor_loss, value_loss, entropy) = (
+        tp.value(actor)[0] as f64,
+        tp.value(value)[0] as f64,
+        tp.value(ent)[0] as f64,
+    );
+    let e_term = tp.scale(ent, -(cfg.entropy_coef as f32));
+    let actor = tp.add(actor, e_term);
+    AgentTerms {
+        actor,
+        actor_val: tp.value(actor)[0],
+        value,
+        value_val: tp.value(value)[0],
+        actor_loss,
+        value_loss,
+        entropy,
+        clip_frac,
+    }
+}
+
+/// `Σ xs / |xs|` on the tape, summed in order (the agents' mean loss).
+fn mean_of(tp: &mut Tape, xs: &[Var]) -> Var {
+    let mut acc = xs[0];
+    for &x in &xs[1..] {
+        acc = tp.add(acc, x);
+    }
+    tp.scale(acc, 1.0 / xs.len() as f32)
+}
+
+/// The weights `w_k` of the total loss `Σ_k w_k L_k` (eq. 5.6) for the losses `cur`
+/// `[actor, value, clip, capt]`: `1/|L_{k−1}|` (eq. 5.7; `1/|L_k|` with
+/// `dynamic_weights_current`) when dynamic, else 1, 1 and the language table's weights;
+/// records `cur` as the next minibatch's previous losses.
+fn loss_weights(
+    cfg: &MappoConfig,
+    language: Option<&LanguageModel>,
+    prev: &mut [f64; 4],
+    cur: [f64; 4],
+) -> [f64; 4] {
+    let (clip_w, capt_w) = language.map_or((1.0, 1.0), |l| (l.cfg.clip_weight, l.cfg.capt_weight));
+    let w: [f64; 4] = if cfg.dynamic_weights {
+        let base = if cfg.dynamic_weights_current {
+            cur
+        } else {
+            *prev
+        };
+        base.map(|b| {
+            if b.abs() > 1e-12 && b.is_finite() {
+                1.0 / b.abs()
+            } else {
+                1.0
+            }
+        })
+    } else {
+        [1.0, 1.0, clip_w, capt_w]
+    };
+    for (pv, &c) in prev.iter_mut().zip(&cur) {
+        if c != 0.0 && c.is_finite() {
+            *pv = c;
+        }
+    }
+    w
 }
 
 /// The language losses of one minibatch on `items` (`r·N + i`: agent `i` at environment step
@@ -812,9 +1087,9 @@ impl Mappo {
             mb_cont: Vec::new(),
             mb_h: Vec::new(),
             mb_hc: Vec::new(),
-            mb_hm: Vec::new(),
-            mb_act: Vec::new(),
-            mb_f: Default::default(),
+            sc: AgentScratch::default(),
+            side: None,
+            agent_parallel: true,
             msgs: Vec::new(),
             tokens: Vec::new(),
             lengths: Vec::new(),
@@ -1289,7 +1564,6 @@ impl Mappo {
         let (t_len, e_all, b) = (roll.t_len, roll.n_envs, envs.len());
         let rows = t_len * b;
         let share = self.cfg.share_params;
-        let clip = self.cfg.clip as f32;
         let comm = self.comm;
         let ml = roll.msg_len;
         // the minibatch's joint observations [T, b, N, stride] and reset masks [T, b]
@@ -1312,44 +1586,45 @@ impl Mappo {
                 }
             }
         };
+        if self.agent_parallel
+            && Self::agents_independent(comm, share)
+            && n >= 2
+            && chorus_nn::pool::can_fork()
+        {
+            return self.minibatch_by_agents(roll, envs, step);
+        }
+        let mb = Batch {
+            roll,
+            envs,
+            obs: &self.mb_obs,
+            n,
+            h,
+        };
         let tp = &mut self.tape;
         tp.reset();
         let p = &self.params;
         let cont = tp.input(&self.mb_cont, &[t_len, b]);
-        let h0 = |src: &[f32], i: usize, out: &mut Vec<f32>| {
-            out.clear();
-            for &env in envs {
-                let o = (i * e_all + env) * h;
-                out.extend_from_slice(&src[o..o + h]);
-            }
-        };
         // encoders of every agent over whole sequences
-        let mut enc_obs = Vec::with_capacity(n);
-        let mut enc_joint = Vec::with_capacity(n);
-        let mut ctx = Vec::with_capacity(n);
+        let mut enc = Vec::with_capacity(n);
         for i in 0..n {
             let nt = if share { &self.nets[0] } else { &self.nets[i] };
-            h0(&roll.h0.actor, i, &mut self.mb_h);
-            h0(&roll.h0.critic, i, &mut self.mb_hc);
-            Self::actor_input(&self.layout, share, &self.mb_obs, rows, i, &mut self.x_obs);
-            let sid = share.then_some(i);
-            Self::critic_input(&self.layout, sid, &self.mb_obs, rows, &mut self.mb_joint);
-            let x = tp.input(&self.x_obs, &[rows, self.x_obs.len() / rows]);
-            let x = nt.obs_in.forward(tp, p, x);
-            let x = tp.reshape(x, &[t_len, b, h]);
-            let ha = tp.input(&self.mb_h, &[b, h]);
-            let (_, y) = nt.obs_rnn.forward(tp, p, x, ha, Some(cont));
-            enc_obs.push(tp.reshape(y, &[rows, h]));
-            let xj = tp.input(&self.mb_joint, &[rows, self.mb_joint.len() / rows]);
-            let xj = nt.joint_in.forward(tp, p, xj);
-            let xj = tp.reshape(xj, &[t_len, b, h]);
-            let hc = tp.input(&self.mb_hc, &[b, h]);
-            let (_, yc) = nt.joint_rnn.forward(tp, p, xj, hc, Some(cont));
-            enc_joint.push(tp.reshape(yc, &[rows, h]));
-            if let Some(ci) = self.comm_nets.get(i).and_then(|c| c.comm_in.as_ref()) {
-                ctx.push(ci.forward(tp, p, enc_obs[i]));
-            }
+            let cn = self.comm_nets.get(i);
+            let e = encode_agent(
+                tp,
+                p,
+                nt,
+                cn,
+                &self.layout,
+                share,
+                &mb,
+                cont,
+                i,
+                &mut self.sc,
+            );
+            enc.push(e);
         }
+        let enc_joint: Vec<Var> = enc.iter().map(|e| e.joint).collect();
+        let ctx: Vec<Var> = enc.iter().filter_map(|e| e.ctx).collect();
         // the received message sequence [T·b, ·]
         let msg = match comm {
             Comm::EmergentContinuous => Some(tp.concat(&ctx)),
@@ -1394,84 +1669,29 @@ impl Mappo {
         let mut actor_terms = Vec::with_capacity(n);
         let mut value_terms = Vec::with_capacity(n);
         let mut st = MappoStats::default();
-        for i in 0..n {
+        for (i, &e) in enc.iter().enumerate() {
             let nt = if share { &self.nets[0] } else { &self.nets[i] };
-            // per-sample targets [T, b]
-            let gather = |src: &[f32], out: &mut Vec<f32>| {
-                out.clear();
-                for t in 0..t_len {
-                    for &env in envs {
-                        out.push(src[(t * e_all + env) * n + i]);
-                    }
-                }
-            };
-            let [old_logp, adv, ret, old_v] = &mut self.mb_f;
-            gather(&roll.logp, old_logp);
-            gather(&roll.adv, adv);
-            gather(&roll.ret, ret);
-            gather(&roll.values[..t_len * e_all * n], old_v);
-            self.mb_act.clear();
-            for t in 0..t_len {
-                for &env in envs {
-                    self.mb_act.push(roll.actions[(t * e_all + env) * n + i]);
-                }
-            }
-            if self.cfg.value_norm {
-                self.value_norm[i].update(ret);
-                self.value_norm[i].normalize(ret);
-            }
-            let (ya, yc) = match (msg, self.comm_nets.get(i).and_then(|c| c.comm_enc.as_ref())) {
-                (Some(m), Some(ce)) => {
-                    h0(&roll.h0.comm, i, &mut self.mb_hm);
-                    let d = tp.shape(m).last();
-                    let m = tp.reshape(m, &[t_len, b, d]);
-                    let hm = tp.input(&self.mb_hm, &[b, h]);
-                    let (_, cs) = ce.forward(tp, p, m, hm, Some(cont));
-                    let cs = tp.reshape(cs, &[rows, h]);
-                    // Emergent-Discrete: the critic reads the heard message but its value loss
-                    // does not shape it (see `Comm::EmergentDiscrete`)
-                    let cv = if comm == Comm::EmergentDiscrete {
-                        tp.detach(cs)
-                    } else {
-                        cs
-                    };
-                    (tp.concat(&[cs, enc_obs[i]]), tp.concat(&[cv, enc_joint[i]]))
-                }
-                _ => (enc_obs[i], enc_joint[i]),
-            };
-            let y = nt.act_head.forward(tp, p, ya);
-            let logits = nt.act_out.forward(tp, p, y, Act::None);
-            let lp = tp.log_softmax(logits);
-            let acts = tp.ids(&self.mb_act);
-            let logp = tp.gather(lp, acts);
-            let (surr, ratio) = clipped_surrogate(tp, logp, old_logp, adv, clip);
-            let actor = tp.scale(surr, -1.0);
-            let ent = tp.entropy(logits);
-            let ent = tp.mean(ent);
-            st.clip_frac += tp
-                .value(ratio)
-                .iter()
-                .filter(|&&r| (r - 1.0).abs() > clip)
-                .count() as f64
-                / rows as f64;
-            let yc = nt.val_head.forward(tp, p, yc);
-            let v = nt.val_out.forward(tp, p, yc, Act::None);
-            let v = tp.reshape(v, &[rows]);
-            let value = value_loss(tp, v, old_v, ret, clip, self.cfg.huber_delta as f32);
-            st.actor_loss += tp.value(actor)[0] as f64;
-            st.value_loss += tp.value(value)[0] as f64;
-            st.entropy += tp.value(ent)[0] as f64;
-            let e_term = tp.scale(ent, -(self.cfg.entropy_coef as f32));
-            actor_terms.push(tp.add(actor, e_term));
-            value_terms.push(value);
+            let cn = self.comm_nets.get(i);
+            let vn = &mut self.value_norm[i];
+            let terms = agent_terms(
+                tp,
+                p,
+                nt,
+                cn,
+                &self.cfg,
+                comm,
+                &mb,
+                cont,
+                i,
+                msg,
+                e,
+                vn,
+                &mut self.sc,
+            );
+            terms.add_to(&mut st);
+            actor_terms.push(terms.actor);
+            value_terms.push(terms.value);
         }
-        let mean_of = |tp: &mut Tape, xs: &[Var]| {
-            let mut acc = xs[0];
-            for &x in &xs[1..] {
-                acc = tp.add(acc, x);
-            }
-            tp.scale(acc, 1.0 / xs.len() as f32)
-        };
         let l_actor = mean_of(tp, &actor_terms);
         let l_value = mean_of(tp, &value_terms);
         // language losses on a sample of (step, env, agent) items (seed-code §2.4)
@@ -1582,31 +1802,12 @@ impl Mappo {
             st.clip_loss,
             st.capt_loss,
         ];
-        let (clip_w, capt_w) = self
-            .language
-            .as_ref()
-            .map_or((1.0, 1.0), |l| (l.cfg.clip_weight, l.cfg.capt_weight));
-        let w: [f64; 4] = if self.cfg.dynamic_weights {
-            let base = if self.cfg.dynamic_weights_current {
-                cur
-            } else {
-                self.prev_losses
-            };
-            base.map(|b| {
-                if b.abs() > 1e-12 && b.is_finite() {
-                    1.0 / b.abs()
-                } else {
-                    1.0
-                }
-            })
-        } else {
-            [1.0, 1.0, clip_w, capt_w]
-        };
-        for (prev, &c) in self.prev_losses.iter_mut().zip(&cur) {
-            if c != 0.0 && c.is_finite() {
-                *prev = c;
-            }
-        }
+        let w = loss_weights(
+            &self.cfg,
+            self.language.as_ref(),
+            &mut self.prev_losses,
+            cur,
+        );
         st.weights = w;
         let a = tp.scale(l_actor, w[0] as f32);
         let v = tp.scale(l_value, w[1] as f32);
@@ -1628,6 +1829,19 @@ impl Mappo {
         }
         self.params.zero_grad();
         tp.backward(total, &mut self.params);
+        self.finish(st, step, from_dataset)
+    }
+
+    /// The end of every minibatch: the statistics' means over agents, then (when `step`) each
+    /// agent's gradient clipped and its optimisers stepped.
+    fn finish(
+        &mut self,
+        mut st: MappoStats,
+        step: bool,
+        from_dataset: bool,
+    ) -> Result<MappoStats, LearnError> {
+        let n = self.layout.n_agents;
+        let comm = self.comm;
         for x in [
             &mut st.actor_loss,
             &mut st.value_loss,
@@ -1687,6 +1901,161 @@ impl Mappo {
             }
         }
         Ok(st)
+    }
+
+    /// Whether one agent's part of the update reads nothing of another's: separate networks,
+    /// no messages between agents (Observations hears the joint observation, an input) and no
+    /// language losses.
+    fn agents_independent(comm: Comm, share: bool) -> bool {
+        !share && matches!(comm, Comm::None | Comm::NoComm | Comm::Observations)
+    }
+
+    /// Whether [`Mappo::minibatch`] may split the agents of variants whose agents share
+    /// nothing in the update over the two cores (default on). Both ways give the same floats
+    /// (`tests/mappo.rs` compares them); off, the ops themselves split their work.
+    pub fn set_agent_parallel(&mut self, on: bool) {
+        self.agent_parallel = on;
+    }
+
+    /// [`Mappo::minibatch`] for variants whose agents share nothing in the update
+    /// ([`Mappo::agents_independent`]): agents `0..N/2` are recorded and back-propagated on
+    /// this thread's tape, the others on a second tape on the other core, every op inside
+    /// running on one thread. A GRU step over 250 rows, split by the ops themselves, cost
+    /// about as much in forking as it gained; two whole graphs side by side need two
+    /// forks per minibatch.
+    ///
+    /// The floats are the one-tape path's: each agent's subgraph is the same, the gradient
+    /// reaching each agent's terms is the same product `(1·w)·(1/N)`, and the loss values
+    /// are combined by the same tape ops in agent order.
+    fn minibatch_by_agents(
+        &mut self,
+        roll: &Rollout,
+        envs: &[usize],
+        step: bool,
+    ) -> Result<MappoStats, LearnError> {
+        let n = self.layout.n_agents;
+        let half = n / 2;
+        let (t_len, b, h) = (roll.t_len, envs.len(), self.cfg.hidden);
+        let rows = t_len * b;
+        let comm = self.comm;
+        let side = self
+            .side
+            .get_or_insert_with(|| Box::new(Side::new(&self.params)));
+        let mb = Batch {
+            roll,
+            envs,
+            obs: &self.mb_obs,
+            n,
+            h,
+        };
+        let (cfg, layout, p, cns, mb_cont) = (
+            &self.cfg,
+            &self.layout,
+            &self.params,
+            &self.comm_nets,
+            &self.mb_cont,
+        );
+        let record = |tp: &mut Tape,
+                      sc: &mut AgentScratch,
+                      lo: usize,
+                      nets: &[Nets],
+                      vns: &mut [ValueNorm]|
+         -> Vec<AgentTerms> {
+            tp.reset();
+            let cont = tp.input(mb_cont, &[t_len, b]);
+            // Observations: every agent hears the joint observation (a constant input)
+            let msg = (comm == Comm::Observations).then(|| {
+                Self::critic_input(layout, None, mb.obs, rows, &mut sc.msg);
+                tp.input(&sc.msg, &[rows, sc.msg.len() / rows])
+            });
+            let mut out = Vec::with_capacity(nets.len());
+            for (k, (nt, vn)) in nets.iter().zip(vns).enumerate() {
+                let i = lo + k;
+                let cn = cns.get(i);
+                let e = encode_agent(tp, p, nt, cn, layout, false, &mb, cont, i, sc);
+                out.push(agent_terms(
+                    tp, p, nt, cn, cfg, comm, &mb, cont, i, msg, e, vn, sc,
+                ));
+            }
+            out
+        };
+        let (nets_a, nets_b) = self.nets.split_at(half);
+        let (vn_a, vn_b) = self.value_norm.split_at_mut(half);
+        let (ta, tb) = chorus_nn::pool::join(
+            || record(&mut self.tape, &mut self.sc, 0, nets_a, vn_a),
+            || record(&mut side.tape, &mut side.sc, half, nets_b, vn_b),
+        );
+        let mut st = MappoStats::default();
+        for t in ta.iter().chain(&tb) {
+            t.add_to(&mut st);
+        }
+        // the loss values with the one-tape path's ops, agents in order
+        let ct = &mut self.gen_tape;
+        ct.reset();
+        let mut leaves = |f: fn(&AgentTerms) -> f32| -> Vec<Var> {
+            let vals: Vec<f32> = ta.iter().chain(&tb).map(f).collect();
+            vals.iter().map(|&v| ct.input(&[v], &[1])).collect()
+        };
+        let (av, vv) = (leaves(|t| t.actor_val), leaves(|t| t.value_val));
+        let l_actor = mean_of(ct, &av);
+        let l_value = mean_of(ct, &vv);
+        let cur = [
+            ct.value(l_actor)[0] as f64,
+            ct.value(l_value)[0] as f64,
+            0.0,
+            0.0,
+        ];
+        let w = loss_weights(
+            &self.cfg,
+            self.language.as_ref(),
+            &mut self.prev_losses,
+            cur,
+        );
+        st.weights = w;
+        let a = ct.scale(l_actor, w[0] as f32);
+        let v = ct.scale(l_value, w[1] as f32);
+        let total = ct.add(a, v);
+        let lv = ct.value(total)[0];
+        st.total_loss = lv as f64;
+        if !lv.is_finite() {
+            return Err(LearnError::NonFinite {
+                what: "MAPPO loss",
+                value: lv,
+                update: self.updates,
+            });
+        }
+        // each side's share of that total: the same chain of ops above its agents' terms
+        let inv_n = 1.0 / n as f32;
+        let (w0, w1) = (w[0] as f32, w[1] as f32);
+        let backprop = |tp: &mut Tape, terms: &[AgentTerms], grads: &mut Params| {
+            let (mut acc_a, mut acc_v) = (terms[0].actor, terms[0].value);
+            for t in &terms[1..] {
+                acc_a = tp.add(acc_a, t.actor);
+                acc_v = tp.add(acc_v, t.value);
+            }
+            let la = tp.scale(acc_a, inv_n);
+            let lv = tp.scale(acc_v, inv_n);
+            let a = tp.scale(la, w0);
+            let v = tp.scale(lv, w1);
+            let total = tp.add(a, v);
+            grads.zero_grad();
+            tp.backward(total, grads);
+        };
+        let side = self.side.as_mut().expect("made above");
+        chorus_nn::pool::join(
+            || backprop(&mut self.tape, &ta, &mut self.params),
+            || backprop(&mut side.tape, &tb, &mut side.grads),
+        );
+        for k in half..n {
+            let mut ranges = vec![self.params.range(self.nets[k].first, self.nets[k].last)];
+            if let Some(cn) = self.comm_nets.get(k) {
+                ranges.push(self.params.range(cn.first, cn.last));
+            }
+            for r in ranges {
+                self.params.grad[r.clone()].copy_from_slice(&side.grads.grad[r]);
+            }
+        }
+        self.finish(st, step, false)
     }
 
     /// The state to checkpoint.
