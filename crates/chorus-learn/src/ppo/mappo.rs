@@ -730,18 +730,17 @@ fn encode_agent(
     Mappo::actor_input(layout, share, mb.obs, rows, i, &mut sc.x_obs);
     let sid = share.then_some(i);
     Mappo::critic_input(layout, sid, mb.obs, rows, &mut sc.joint);
-    let x = tp.input(&sc.x_obs, &[rows, sc.x_obs.len() / rows]);
-    let x = nt.obs_in.forward(tp, p, x);
-    let x = tp.reshape(x, &[t_len, b, h]);
-    let ha = tp.input(&sc.h, &[b, h]);
-    let (_, y) = nt.obs_rnn.forward(tp, p, x, ha, Some(cont));
-    let obs = tp.reshape(y, &[rows, h]);
-    let xj = tp.input(&sc.joint, &[rows, sc.joint.len() / rows]);
-    let xj = nt.joint_in.forward(tp, p, xj);
-    let xj = tp.reshape(xj, &[t_len, b, h]);
-    let hc = tp.input(&sc.hc, &[b, h]);
-    let (_, yc) = nt.joint_rnn.forward(tp, p, xj, hc, Some(cont));
-    let joint = tp.reshape(yc, &[rows, h]);
+    // input rows → LnMlp → LnGru over the T steps from the stored states, back to rows
+    let encode = |tp: &mut Tape, x: &[f32], mlp: &LnMlp, rnn: &LnGru, h0: &[f32]| {
+        let x = tp.input(x, &[rows, x.len() / rows]);
+        let x = mlp.forward(tp, p, x);
+        let x = tp.reshape(x, &[t_len, b, h]);
+        let h0 = tp.input(h0, &[b, h]);
+        let (_, y) = rnn.forward(tp, p, x, h0, Some(cont));
+        tp.reshape(y, &[rows, h])
+    };
+    let obs = encode(tp, &sc.x_obs, &nt.obs_in, &nt.obs_rnn, &sc.h);
+    let joint = encode(tp, &sc.joint, &nt.joint_in, &nt.joint_rnn, &sc.hc);
     let ctx = cn
         .and_then(|c| c.comm_in.as_ref())
         .map(|ci| ci.forward(tp, p, obs));
@@ -850,6 +849,52 @@ fn agent_terms(
         entropy,
         clip_frac,
     }
+}
+
+/// The total loss `Σ_k w_k L_k` (eq. 5.6) on `tp` from the agents' mean actor and value
+/// losses and, for language variants, the CLIP and captioning losses with their values;
+/// records the weights (eq. 5.7) and the total in `st`. A non-finite total is an error
+/// naming update `updates`.
+#[allow(clippy::too_many_arguments)]
+fn weighted_total(
+    tp: &mut Tape,
+    cfg: &MappoConfig,
+    language: Option<&LanguageModel>,
+    prev: &mut [f64; 4],
+    updates: u64,
+    l_actor: Var,
+    l_value: Var,
+    lang: Option<((Var, f64), (Var, f64))>,
+    st: &mut MappoStats,
+) -> Result<Var, LearnError> {
+    let (lc, lk) = lang.map_or((0.0, 0.0), |((_, c), (_, k))| (c, k));
+    let cur = [
+        tp.value(l_actor)[0] as f64,
+        tp.value(l_value)[0] as f64,
+        lc,
+        lk,
+    ];
+    let w = loss_weights(cfg, language, prev, cur);
+    st.weights = w;
+    let a = tp.scale(l_actor, w[0] as f32);
+    let v = tp.scale(l_value, w[1] as f32);
+    let mut total = tp.add(a, v);
+    if let Some(((lc, _), (lk, _))) = lang {
+        let lc = tp.scale(lc, w[2] as f32);
+        let lk = tp.scale(lk, w[3] as f32);
+        total = tp.add(total, lc);
+        total = tp.add(total, lk);
+    }
+    let lv = tp.value(total)[0];
+    st.total_loss = lv as f64;
+    if !lv.is_finite() {
+        return Err(LearnError::NonFinite {
+            what: "MAPPO loss",
+            value: lv,
+            update: updates,
+        });
+    }
+    Ok(total)
 }
 
 /// `Σ xs / |xs|` on the tape, summed in order (the agents' mean loss).
@@ -1795,38 +1840,18 @@ impl Mappo {
                 (tp.value(losses.0)[0] as f64, tp.value(losses.1)[0] as f64);
             lang_terms = Some(losses);
         }
-        // total loss: Σ_k w_k L_k (eq. 5.6) with w_k = 1/|L_{k−1}| (eq. 5.7) when dynamic
-        let cur = [
-            tp.value(l_actor)[0] as f64,
-            tp.value(l_value)[0] as f64,
-            st.clip_loss,
-            st.capt_loss,
-        ];
-        let w = loss_weights(
+        let lang = lang_terms.map(|(lc, lk)| ((lc, st.clip_loss), (lk, st.capt_loss)));
+        let total = weighted_total(
+            tp,
             &self.cfg,
             self.language.as_ref(),
             &mut self.prev_losses,
-            cur,
-        );
-        st.weights = w;
-        let a = tp.scale(l_actor, w[0] as f32);
-        let v = tp.scale(l_value, w[1] as f32);
-        let mut total = tp.add(a, v);
-        if let Some((lc, lk)) = lang_terms {
-            let lc = tp.scale(lc, w[2] as f32);
-            let lk = tp.scale(lk, w[3] as f32);
-            total = tp.add(total, lc);
-            total = tp.add(total, lk);
-        }
-        let lv = tp.value(total)[0];
-        st.total_loss = lv as f64;
-        if !lv.is_finite() {
-            return Err(LearnError::NonFinite {
-                what: "MAPPO loss",
-                value: lv,
-                update: self.updates,
-            });
-        }
+            self.updates,
+            l_actor,
+            l_value,
+            lang,
+            &mut st,
+        )?;
         self.params.zero_grad();
         tp.backward(total, &mut self.params);
         self.finish(st, step, from_dataset)
@@ -1999,31 +2024,18 @@ impl Mappo {
         let (av, vv) = (leaves(|t| t.actor_val), leaves(|t| t.value_val));
         let l_actor = mean_of(ct, &av);
         let l_value = mean_of(ct, &vv);
-        let cur = [
-            ct.value(l_actor)[0] as f64,
-            ct.value(l_value)[0] as f64,
-            0.0,
-            0.0,
-        ];
-        let w = loss_weights(
+        weighted_total(
+            ct,
             &self.cfg,
             self.language.as_ref(),
             &mut self.prev_losses,
-            cur,
-        );
-        st.weights = w;
-        let a = ct.scale(l_actor, w[0] as f32);
-        let v = ct.scale(l_value, w[1] as f32);
-        let total = ct.add(a, v);
-        let lv = ct.value(total)[0];
-        st.total_loss = lv as f64;
-        if !lv.is_finite() {
-            return Err(LearnError::NonFinite {
-                what: "MAPPO loss",
-                value: lv,
-                update: self.updates,
-            });
-        }
+            self.updates,
+            l_actor,
+            l_value,
+            None,
+            &mut st,
+        )?;
+        let w = st.weights;
         // each side's share of that total: the same chain of ops above its agents' terms
         let inv_n = 1.0 / n as f32;
         let (w0, w1) = (w[0] as f32, w[1] as f32);
