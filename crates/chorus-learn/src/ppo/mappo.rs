@@ -1945,9 +1945,8 @@ impl Mappo {
     /// [`Mappo::minibatch`] for variants whose agents share nothing in the update
     /// ([`Mappo::agents_independent`]): agents `0..N/2` are recorded and back-propagated on
     /// this thread's tape, the others on a second tape on the other core, every op inside
-    /// running on one thread. A GRU step over 250 rows, split by the ops themselves, cost
-    /// about as much in forking as it gained; two whole graphs side by side need two
-    /// forks per minibatch.
+    /// running on one thread: two forks per minibatch instead of one per large op (each
+    /// product, layer norm and GRU unroll above its size threshold).
     ///
     /// The floats are the one-tape path's: each agent's subgraph is the same, the gradient
     /// reaching each agent's terms is the same product `(1·w)·(1/N)`, and the loss values
