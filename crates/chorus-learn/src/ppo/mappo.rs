@@ -607,10 +607,7 @@ pub struct Mappo {
     x_obs: Vec<f32>,
     x_joint: Vec<f32>,
     mb_obs: Vec<f32>,
-    mb_joint: Vec<f32>,
     mb_cont: Vec<f32>,
-    mb_h: Vec<f32>,
-    mb_hc: Vec<f32>,
     sc: AgentScratch,
     /// The second core's share of [`Mappo::minibatch_by_agents`] (made on first use).
     side: Option<Box<Side>>,
@@ -876,15 +873,7 @@ fn weighted_total(
     ];
     let w = loss_weights(cfg, language, prev, cur);
     st.weights = w;
-    let a = tp.scale(l_actor, w[0] as f32);
-    let v = tp.scale(l_value, w[1] as f32);
-    let mut total = tp.add(a, v);
-    if let Some(((lc, _), (lk, _))) = lang {
-        let lc = tp.scale(lc, w[2] as f32);
-        let lk = tp.scale(lk, w[3] as f32);
-        total = tp.add(total, lc);
-        total = tp.add(total, lk);
-    }
+    let total = total_of(tp, l_actor, l_value, lang.map(|((c, _), (k, _))| (c, k)), w);
     let lv = tp.value(total)[0];
     st.total_loss = lv as f64;
     if !lv.is_finite() {
@@ -897,13 +886,39 @@ fn weighted_total(
     Ok(total)
 }
 
-/// `Σ xs / |xs|` on the tape, summed in order (the agents' mean loss).
-fn mean_of(tp: &mut Tape, xs: &[Var]) -> Var {
+/// `w_actor·L_actor + w_value·L_value` (+ `w_clip·L_clip + w_capt·L_capt` with the language
+/// losses `lang`) on the tape: eq. 5.6 with the weights `w` of [`loss_weights`].
+fn total_of(
+    tp: &mut Tape,
+    l_actor: Var,
+    l_value: Var,
+    lang: Option<(Var, Var)>,
+    w: [f64; 4],
+) -> Var {
+    let a = tp.scale(l_actor, w[0] as f32);
+    let v = tp.scale(l_value, w[1] as f32);
+    let mut total = tp.add(a, v);
+    if let Some((lc, lk)) = lang {
+        let lc = tp.scale(lc, w[2] as f32);
+        let lk = tp.scale(lk, w[3] as f32);
+        total = tp.add(total, lc);
+        total = tp.add(total, lk);
+    }
+    total
+}
+
+/// `s · Σ xs` on the tape, summed in order.
+fn scaled_sum(tp: &mut Tape, xs: &[Var], s: f32) -> Var {
     let mut acc = xs[0];
     for &x in &xs[1..] {
         acc = tp.add(acc, x);
     }
-    tp.scale(acc, 1.0 / xs.len() as f32)
+    tp.scale(acc, s)
+}
+
+/// `Σ xs / |xs|` on the tape, summed in order (the agents' mean loss).
+fn mean_of(tp: &mut Tape, xs: &[Var]) -> Var {
+    scaled_sum(tp, xs, 1.0 / xs.len() as f32)
 }
 
 /// The weights `w_k` of the total loss `Σ_k w_k L_k` (eq. 5.6) for the losses `cur`
@@ -1128,10 +1143,7 @@ impl Mappo {
             x_obs: Vec::new(),
             x_joint: Vec::new(),
             mb_obs: Vec::new(),
-            mb_joint: Vec::new(),
             mb_cont: Vec::new(),
-            mb_h: Vec::new(),
-            mb_hc: Vec::new(),
             sc: AgentScratch::default(),
             side: None,
             agent_parallel: true,
@@ -1674,8 +1686,9 @@ impl Mappo {
         let msg = match comm {
             Comm::EmergentContinuous => Some(tp.concat(&ctx)),
             Comm::Observations => {
-                Self::critic_input(&self.layout, None, &self.mb_obs, rows, &mut self.mb_joint);
-                Some(tp.input(&self.mb_joint, &[rows, self.mb_joint.len() / rows]))
+                let sc = &mut self.sc;
+                Self::critic_input(&self.layout, None, &self.mb_obs, rows, &mut sc.msg);
+                Some(tp.input(&sc.msg, &[rows, sc.msg.len() / rows]))
             }
             Comm::EmergentDiscrete => {
                 let lm = self
@@ -1771,22 +1784,23 @@ impl Mappo {
                         out.extend_from_slice(&src[i * h..(i + 1) * h]);
                     }
                 };
-                Self::actor_input(&self.layout, share, &self.ds_obs, m, i, &mut self.x_obs);
-                let x = tp.input(&self.x_obs, &[m, self.x_obs.len() / m]);
+                let sc = &mut self.sc;
+                Self::actor_input(&self.layout, share, &self.ds_obs, m, i, &mut sc.x_obs);
+                let x = tp.input(&sc.x_obs, &[m, sc.x_obs.len() / m]);
                 let x = nt.obs_in.forward(tp, p, x);
-                states(false, &mut self.mb_h);
-                let hv = tp.input(&self.mb_h, &[m, h]);
+                states(false, &mut sc.h);
+                let hv = tp.input(&sc.h, &[m, h]);
                 let hn = nt.obs_rnn.gru.cell(tp, p, x, hv);
                 let eo = nt.obs_rnn.norm.forward(tp, p, hn);
                 if let Some(ci) = self.comm_nets.get(i).and_then(|c| c.comm_in.as_ref()) {
                     ctxs.push(ci.forward(tp, p, eo));
                 }
                 let sid = share.then_some(i);
-                Self::critic_input(&self.layout, sid, &self.ds_obs, m, &mut self.mb_joint);
-                let xj = tp.input(&self.mb_joint, &[m, self.mb_joint.len() / m]);
+                Self::critic_input(&self.layout, sid, &self.ds_obs, m, &mut sc.joint);
+                let xj = tp.input(&sc.joint, &[m, sc.joint.len() / m]);
                 let xj = nt.joint_in.forward(tp, p, xj);
-                states(true, &mut self.mb_hc);
-                let hcv = tp.input(&self.mb_hc, &[m, h]);
+                states(true, &mut sc.hc);
+                let hcv = tp.input(&sc.hc, &[m, h]);
                 let hcn = nt.joint_rnn.gru.cell(tp, p, xj, hcv);
                 joint.push(nt.joint_rnn.norm.forward(tp, p, hcn));
             }
@@ -2035,20 +2049,15 @@ impl Mappo {
             &mut st,
         )?;
         let w = st.weights;
-        // each side's share of that total: the same chain of ops above its agents' terms
+        // each side's share of that total: the same ops above its agents' terms (the sum
+        // divided by all N agents, then eq. 5.6), so each term receives the same gradient
         let inv_n = 1.0 / n as f32;
-        let (w0, w1) = (w[0] as f32, w[1] as f32);
         let backprop = |tp: &mut Tape, terms: &[AgentTerms], grads: &mut Params| {
-            let (mut acc_a, mut acc_v) = (terms[0].actor, terms[0].value);
-            for t in &terms[1..] {
-                acc_a = tp.add(acc_a, t.actor);
-                acc_v = tp.add(acc_v, t.value);
-            }
-            let la = tp.scale(acc_a, inv_n);
-            let lv = tp.scale(acc_v, inv_n);
-            let a = tp.scale(la, w0);
-            let v = tp.scale(lv, w1);
-            let total = tp.add(a, v);
+            let actor: Vec<Var> = terms.iter().map(|t| t.actor).collect();
+            let value: Vec<Var> = terms.iter().map(|t| t.value).collect();
+            let la = scaled_sum(tp, &actor, inv_n);
+            let lv = scaled_sum(tp, &value, inv_n);
+            let total = total_of(tp, la, lv, None, w);
             grads.zero_grad();
             tp.backward(total, grads);
         };
