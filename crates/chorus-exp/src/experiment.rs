@@ -443,6 +443,12 @@ pub struct RunSummary {
     /// no episode ended there.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub train_return: Option<f64>,
+    /// Language agents: the mean exact-match ratio of the messages generated in the training
+    /// rollouts of the updates in the last 10% of the run's frames (`updates.csv`'s
+    /// `message_exact`), thousands of messages per update against a 20-episode evaluation's
+    /// few hundred; absent for agents without a language.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_message_exact: Option<f64>,
 }
 
 /// Share of a run's frames, at its end, whose training episodes make
@@ -499,6 +505,23 @@ fn read_message_curve(dir: &Path) -> Vec<(f64, f64)> {
     let Ok(text) = fs::read_to_string(dir.join("updates.csv")) else {
         return Vec::new();
     };
+    message_curve(&text)
+}
+
+/// Mean of a message curve's values over the points in the last [`TRAIN_TAIL`] of its steps
+/// (the last point's step), as [`RunSummary::train_message_exact`].
+pub fn tail_mean(curve: &[(f64, f64)]) -> Option<f64> {
+    let end = curve.last()?.0;
+    let tail: Vec<f64> = curve
+        .iter()
+        .filter(|p| p.0 > end * (1.0 - TRAIN_TAIL))
+        .map(|p| p.1)
+        .collect();
+    (!tail.is_empty()).then(|| crate::stats::mean(&tail))
+}
+
+/// `(step, message_exact)` rows of an `updates.csv` text (none without that column).
+pub fn message_curve(text: &str) -> Vec<(f64, f64)> {
     let mut lines = text.lines();
     let Some(col) = lines
         .next()
@@ -586,17 +609,18 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
             let grid: Vec<f64> = eval.iter().map(|p| p.0).collect();
             let (train_curve, train_return) = fs::read_to_string(j.dir.join("episodes.csv"))
                 .map_or((Vec::new(), None), |t| train_returns(&t, &grid));
+            let mc = read_message_curve(&j.dir);
             runs.push(RunSummary {
                 seed: j.seed,
                 final_return: r.final_return,
                 optimal: r.final_success_rate >= 0.5,
                 message_accuracy: read_final_message_accuracy(&j.dir),
                 train_return,
+                train_message_exact: tail_mean(&mc),
             });
             speeds.push(r.steps_per_s);
             series.push(eval);
             train_series.push(train_curve);
-            let mc = read_message_curve(&j.dir);
             if !mc.is_empty() {
                 msg_series.push(mc);
             }
@@ -688,7 +712,7 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
             )?;
         }
         if median {
-            md.push_str("| algorithm | runs | optimal | final return (median [95% CI]) | training return (median [95% CI]) | message accuracy (median) | frames/s |\n|---|---|---|---|---|---|---|\n");
+            md.push_str("| algorithm | runs | optimal | final return (median [95% CI]) | training return (median [95% CI]) | message accuracy (median) | training exact match (median) | frames/s |\n|---|---|---|---|---|---|---|---|\n");
         } else {
             md.push_str("| algorithm | runs | optimal | final return (mean ± std) | training return (mean ± std) | frames/s |\n|---|---|---|---|---|---|\n");
         }
@@ -704,14 +728,22 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
                     let (m, lo, hi) = crate::stats::median_ci95(&trains, 1000, 0x5eed);
                     format!("{m:.2} [{lo:.2}, {hi:.2}]")
                 };
-                let accs: Vec<f64> = g.runs.iter().filter_map(|r| r.message_accuracy).collect();
-                let acc = if accs.is_empty() {
-                    "—".to_string()
-                } else {
-                    format!("{:.3}", crate::stats::median(&accs))
+                let median_of = |v: Vec<f64>| {
+                    if v.is_empty() {
+                        "—".to_string()
+                    } else {
+                        format!("{:.3}", crate::stats::median(&v))
+                    }
                 };
+                let acc = median_of(g.runs.iter().filter_map(|r| r.message_accuracy).collect());
+                let texact = median_of(
+                    g.runs
+                        .iter()
+                        .filter_map(|r| r.train_message_exact)
+                        .collect(),
+                );
                 md.push_str(&format!(
-                    "| {} | {} | {} | {m:.2} [{lo:.2}, {hi:.2}] | {train} | {acc} | {:.0} |\n",
+                    "| {} | {} | {} | {m:.2} [{lo:.2}, {hi:.2}] | {train} | {acc} | {texact} | {:.0} |\n",
                     g.algorithm, g.n_runs, g.n_optimal, g.steps_per_s
                 ));
             } else {
@@ -806,5 +838,21 @@ mod tests {
         assert_eq!(tail, Some(6.0));
         let (c, t) = train_returns("step,episode,return_ext\n", &[10.0]);
         assert!(c.is_empty() && t.is_none());
+    }
+
+    /// The training exact match is the mean over the updates of the last 10% of the steps,
+    /// read by column name; runs whose column is NaN (no language) have none.
+    #[test]
+    fn training_exact_match_is_the_tail_mean_of_its_column() {
+        let csv = "step,update,message_exact,sample_message\n\
+                   40,1,0.5,a\n80,2,0.6,b\n91,3,0.8,c\n100,4,0.9,d\n";
+        let curve = message_curve(csv);
+        assert_eq!(curve.len(), 4);
+        // steps above 90: 0.8 and 0.9
+        let m = tail_mean(&curve).unwrap();
+        assert!((m - 0.85).abs() < 1e-12, "{m}");
+        let none = message_curve("step,update,message_exact\n10,1,NaN\n20,2,NaN\n");
+        assert!(tail_mean(&none).is_none());
+        assert!(message_curve("step,update\n10,1\n").is_empty());
     }
 }
