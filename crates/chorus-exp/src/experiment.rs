@@ -471,6 +471,7 @@ pub fn train_returns(episodes_csv: &str, grid: &[f64]) -> (Vec<(f64, f64)>, Opti
         .collect();
     // episodes are written in step order; sorting (stable) only guards the windows below
     pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let tail = tail_mean(&pts);
     let (steps, rets): (Vec<f64>, Vec<f64>) = pts.into_iter().unzip();
     let after = |x: f64| steps.partition_point(|&s| s <= x);
     let mean_of = |lo: usize, hi: usize| (hi > lo).then(|| crate::stats::mean(&rets[lo..hi]));
@@ -482,8 +483,6 @@ pub fn train_returns(episodes_csv: &str, grid: &[f64]) -> (Vec<(f64, f64)>, Opti
         }
         lo = g;
     }
-    let end = steps.last().copied().unwrap_or(0.0);
-    let tail = mean_of(after(end * (1.0 - TRAIN_TAIL)), steps.len());
     (curve, tail)
 }
 
@@ -508,8 +507,9 @@ fn read_message_curve(dir: &Path) -> Vec<(f64, f64)> {
     message_curve(&text)
 }
 
-/// Mean of a message curve's values over the points in the last [`TRAIN_TAIL`] of its steps
-/// (the last point's step), as [`RunSummary::train_message_exact`].
+/// Mean of a step-ordered curve's values over the points in the last [`TRAIN_TAIL`] of its
+/// steps (the last point's step): [`RunSummary::train_return`] over the training episodes and
+/// [`RunSummary::train_message_exact`] over the updates.
 pub fn tail_mean(curve: &[(f64, f64)]) -> Option<f64> {
     let end = curve.last()?.0;
     let tail: Vec<f64> = curve
