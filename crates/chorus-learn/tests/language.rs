@@ -447,7 +447,13 @@ fn generation_allocates_nothing_once_warm() {
     for _ in 0..5 {
         m.generate(&p, &mut t, &ctx, 7, &mut out);
     }
-    assert_eq!(allocs() - before, 0, "allocations in warm generate");
+    let n = allocs() - before;
+    if chorus_nn::blas::allocation_free() {
+        assert_eq!(n, 0, "allocations in warm generate");
+    } else {
+        // matrixmultiply's packing buffers: at most one per product per step
+        assert!(n <= 5 * 7 * 8, "{n} allocations in warm generate");
+    }
 }
 
 #[test]

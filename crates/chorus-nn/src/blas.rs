@@ -20,15 +20,22 @@
 //! (`benches/gemm.rs -- acting`). The GRU unroll packs `W_hh` once per sequence for its
 //! per-step products.
 //!
-//! With AVX-512, training products go to the crate's kernels too: `A · op(B)` packs `op(B)`
-//! into a reused thread-local buffer ([`pack_nt`] / [`pack_nn`]) for the packed kernel, and the
-//! weight gradients `Aᵀ · B` run on a BLIS-style blocked kernel that packs both operands into
-//! reused thread-local buffers, so a warm training iteration allocates nothing. When the
-//! packed path landed, it took the QMIX update's single-thread time from about 63 to 59 ms
-//! (interleaved rounds on a noisy 2-core VM whose CPU reached 100–145 GFLOP/s on the skinny
-//! shapes; the 2.0 GHz Xeon of a later session peaks at 48–72 GFLOP/s, so absolute numbers
-//! depend on the machine under you). Other CPUs
-//! keep `matrixmultiply` for those products.
+//! With AVX-512 or AVX2+FMA, training products go to the crate's kernels too: `A · op(B)`
+//! packs `op(B)` into a reused thread-local buffer ([`pack_nt`] / [`pack_nn`]) for the packed
+//! kernel, and the weight gradients `Aᵀ · B` run on a BLIS-style blocked kernel that packs both
+//! operands into reused thread-local buffers, so a warm training iteration allocates nothing
+//! ([`allocation_free`]). When the AVX-512 packed path landed, it took the QMIX update's
+//! single-thread time from about 63 to 59 ms (interleaved rounds on a noisy 2-core VM whose CPU
+//! reached 100–145 GFLOP/s on the skinny shapes; the 2.0 GHz Xeon of a later session peaks at
+//! 48–72 GFLOP/s, so absolute numbers depend on the machine under you). The AVX2 kernels
+//! (`6 × 16` tiles) came later, for the 2-core AMD EPYC (Zen 2, AVX2 peak 89 GFLOP/s on one
+//! core by `examples/fma_peak.rs`), where `matrixmultiply` had served these products: the PPO
+//! minibatch's forward products ran 1.3–2× faster there (`examples/gemm_shapes.rs -- ppo`, three
+//! interleaved rounds). Every output of the packed and blocked SIMD kernels is one chain of
+//! fused multiply-adds over `k` (over each 256-row block, for the blocked kernel), so the AVX2
+//! and AVX-512 kernels give the same floats (tests compare both with a scalar `mul_add`
+//! reference, bit for bit). Other CPUs (no AVX2, or not x86-64) keep `matrixmultiply` for these
+//! products.
 
 use crate::pool::{self, SendPtr};
 
@@ -85,7 +92,7 @@ pub fn sgemm(
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if ta && alpha == 1.0 && (beta == 0.0 || beta == 1.0) && has_avx512() {
+    if ta && alpha == 1.0 && (beta == 0.0 || beta == 1.0) && has_simd() {
         blocked_sgemm(tb, m, n, k, a, b, beta == 1.0, c);
         return;
     }
@@ -165,7 +172,7 @@ pub fn sgemm_then(
 /// of few rows or few output columns, and a reduction short enough for packed panels.
 #[cfg(target_arch = "x86_64")]
 fn takes_packed_path(ta: bool, tb: bool, m: usize, n: usize, k: usize) -> bool {
-    !ta && !(tb && (m <= 16 || n <= SMALL_N)) && k <= PACKED_MAX_K && has_avx512()
+    !ta && !(tb && (m <= 16 || n <= SMALL_N)) && k <= PACKED_MAX_K && has_simd()
 }
 
 /// Rows of `C` per block handed to [`sgemm_then`]'s `post`: a multiple of the 12-row
@@ -254,6 +261,28 @@ fn packed_sgemm(
 fn has_avx512() -> bool {
     static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *HAS.get_or_init(|| std::arch::is_x86_feature_detected!("avx512f"))
+}
+
+/// Whether training products run on the crate's own kernels (AVX-512, or AVX2 with FMA)
+/// rather than `matrixmultiply`.
+#[cfg(target_arch = "x86_64")]
+fn has_simd() -> bool {
+    has_avx512() || crate::math::has_avx2()
+}
+
+/// Whether products on this CPU allocate nothing once warm: true with AVX-512 or AVX2+FMA,
+/// where training products run on the crate's kernels and pack into reused thread-local
+/// buffers; false elsewhere (e.g. aarch64), where `matrixmultiply` allocates its packing
+/// buffers on every call. Allocation tests use it to know what to expect.
+pub fn allocation_free() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        has_simd()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
 
 /// Reduction rows one pass of [`blocked_avx512`] covers: a `KC × 32` pair of `op(B)` panels
@@ -408,16 +437,28 @@ impl Blocked {
     }
 
     /// # Safety
-    /// AVX-512F must be available and the strides must describe valid matrices, `c` uniquely
-    /// written by this call.
+    /// AVX-512F or AVX2+FMA must be available and the strides must describe valid matrices,
+    /// `c` uniquely written by this call.
     unsafe fn run(self) {
+        self.run_with(best_kern())
+    }
+
+    /// [`Blocked::run`] on a given kernel family (tests force each one).
+    ///
+    /// # Safety
+    /// As [`Blocked::run`], the CPU having `kern`'s features.
+    unsafe fn run_with(self, kern: Kern) {
         BPACK.with(|buf| {
             let mut buf = buf.borrow_mut();
             let len = self.n.div_ceil(PANEL) * PANEL * KC.min(self.k);
             if buf.len() < len {
                 buf.resize(len, 0.0);
             }
-            blocked_avx512(self, &mut buf[..len]);
+            match kern {
+                Kern::Avx512 => blocked_avx512(self, &mut buf[..len]),
+                Kern::Avx2 => blocked_avx2(self, &mut buf[..len]),
+                Kern::Portable => unreachable!("the blocked product needs AVX-512 or AVX2"),
+            }
         })
     }
 }
@@ -469,6 +510,31 @@ unsafe fn blocked_avx512(g: Blocked, bpack: &mut [f32]) {
     }
 }
 
+/// One panel of [`pack_b_block`] (and its AVX2 twin) when `B` is stored transposed: columns
+/// `j..j+cols` of `op(B)` are rows of `B`, scattered into the panel (zeros past `cols`).
+///
+/// # Safety
+/// As [`Blocked::run`]; `panel` holds `16·kc` values.
+#[cfg(target_arch = "x86_64")]
+unsafe fn pack_b_panel_transposed(
+    g: &Blocked,
+    j: usize,
+    cols: usize,
+    pc: usize,
+    kc: usize,
+    panel: &mut [f32],
+) {
+    if cols < PANEL {
+        panel.fill(0.0);
+    }
+    for cc in 0..cols {
+        let src = std::slice::from_raw_parts(g.b.0.add((j + cc) * g.ldb + pc), kc);
+        for (kk, &v) in src.iter().enumerate() {
+            panel[kk * PANEL + cc] = v;
+        }
+    }
+}
+
 /// Packs `op(B)[pc..pc+kc, ..n]` into panels of 16 columns, `kc` rows each, zero-padded.
 ///
 /// # Safety
@@ -483,15 +549,7 @@ unsafe fn pack_b_block(g: &Blocked, pc: usize, kc: usize, out: &mut [f32]) {
         let j = p * PANEL;
         let cols = (g.n - j).min(PANEL);
         if g.tb {
-            if cols < PANEL {
-                panel.fill(0.0);
-            }
-            for cc in 0..cols {
-                let src = std::slice::from_raw_parts(g.b.0.add((j + cc) * g.ldb + pc), kc);
-                for (kk, &v) in src.iter().enumerate() {
-                    panel[kk * PANEL + cc] = v;
-                }
-            }
+            pack_b_panel_transposed(g, j, cols, pc, kc, panel);
         } else {
             // masked vector copies: `copy_from_slice` of 16 values is a libc call each
             use std::arch::x86_64::*;
@@ -584,6 +642,161 @@ unsafe fn btile<const MR: usize, const NP: usize>(
                 *v
             };
             _mm512_mask_storeu_ps(dst, mask, v);
+        }
+    }
+}
+
+/// Rows of `C` per tile of [`blocked_avx2`]: 6 × 16 outputs are 12 of the 16 AVX2 registers.
+#[cfg(target_arch = "x86_64")]
+const MR_AVX2: usize = 6;
+
+/// [`blocked_avx512`] for CPUs with AVX2 and FMA but not AVX-512 (the AMD EPYCs seen here):
+/// the same `KC`-row blocks and 16-column panels of `op(B)`, 6-row strips of `Aᵀ`, and
+/// `6 × 16` tiles of two 8-wide registers per row. Each output is one chain of fused
+/// multiply-adds over the `KC` rows of a block, added to `C` block after block, exactly as in
+/// the AVX-512 kernel, so both give the same floats (tested against a scalar `mul_add`
+/// reference, bit for bit).
+///
+/// # Safety
+/// AVX2 and FMA must be available; otherwise as [`Blocked::run`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn blocked_avx2(g: Blocked, bpack: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let np = g.n.div_ceil(PANEL);
+    // (two spare values: each 6-value group is written by one 8-wide store)
+    let mut apack = [0f32; MR_AVX2 * KC + 2];
+    let mut pc = 0;
+    while pc < g.k {
+        let kc = (g.k - pc).min(KC);
+        pack_b_block_avx2(&g, pc, kc, bpack);
+        let add = g.acc || pc > 0;
+        let mut i = 0;
+        while i < g.m {
+            let rows = (g.m - i).min(MR_AVX2);
+            // `Aᵀ[i..i+rows, pc..pc+kc]`: `rows` contiguous values of each row of `A`, read
+            // by a masked load (never past them) and stored 8 wide, zeros past `rows`; the
+            // two values past the group are overwritten by the next one
+            let lanes: [i32; 8] = std::array::from_fn(|r| if r < rows { -1 } else { 0 });
+            let mask = _mm256_loadu_si256(lanes.as_ptr() as *const __m256i);
+            for kk in 0..kc {
+                let src = g.a.0.add((pc + kk) * g.lda + i);
+                let v = _mm256_maskload_ps(src, mask);
+                _mm256_storeu_ps(apack.as_mut_ptr().add(kk * MR_AVX2), v);
+            }
+            for p in 0..np {
+                let bp = bpack.as_ptr().add(p * PANEL * kc);
+                btile_avx2(&g, kc, &apack, bp, i, rows, p, add);
+            }
+            i += MR_AVX2;
+        }
+        pc += kc;
+    }
+}
+
+/// [`pack_b_block`] with AVX2 copies (full panels) and scalar edges.
+///
+/// # Safety
+/// As [`blocked_avx2`]; `out` holds `⌈n/16⌉·16·kc` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn pack_b_block_avx2(g: &Blocked, pc: usize, kc: usize, out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    for (p, panel) in out[..g.n.div_ceil(PANEL) * PANEL * kc]
+        .chunks_exact_mut(PANEL * kc)
+        .enumerate()
+    {
+        let j = p * PANEL;
+        let cols = (g.n - j).min(PANEL);
+        if g.tb {
+            pack_b_panel_transposed(g, j, cols, pc, kc, panel);
+        } else if cols == PANEL {
+            for kk in 0..kc {
+                let src = g.b.0.add((pc + kk) * g.ldb + j);
+                let dst = panel.as_mut_ptr().add(kk * PANEL);
+                _mm256_storeu_ps(dst, _mm256_loadu_ps(src));
+                _mm256_storeu_ps(dst.add(8), _mm256_loadu_ps(src.add(8)));
+            }
+        } else {
+            for kk in 0..kc {
+                let src = g.b.0.add((pc + kk) * g.ldb + j);
+                let dst = &mut panel[kk * PANEL..(kk + 1) * PANEL];
+                for (cc, d) in dst.iter_mut().enumerate() {
+                    *d = if cc < cols { *src.add(cc) } else { 0.0 };
+                }
+            }
+        }
+    }
+}
+
+/// One `6 × 16` tile of [`blocked_avx2`] over `kc` reduction rows: rows `i..i+rows`, panel `p`
+/// of `C` (columns past `n` dropped).
+///
+/// # Safety
+/// As [`blocked_avx2`]; `bp` points at panel `p` of the packed block.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn btile_avx2(
+    g: &Blocked,
+    kc: usize,
+    apack: &[f32],
+    bp: *const f32,
+    i: usize,
+    rows: usize,
+    p: usize,
+    add: bool,
+) {
+    use std::arch::x86_64::*;
+    let ap = apack.as_ptr();
+    let mut acc = [[_mm256_setzero_ps(); 2]; MR_AVX2];
+    for kk in 0..kc {
+        let b0 = _mm256_loadu_ps(bp.add(kk * PANEL));
+        let b1 = _mm256_loadu_ps(bp.add(kk * PANEL + 8));
+        let arow = ap.add(kk * MR_AVX2);
+        for (r, acc_r) in acc.iter_mut().enumerate() {
+            let av = _mm256_broadcast_ss(&*arow.add(r));
+            acc_r[0] = _mm256_fmadd_ps(av, b0, acc_r[0]);
+            acc_r[1] = _mm256_fmadd_ps(av, b1, acc_r[1]);
+        }
+    }
+    let j = p * PANEL;
+    let cols = (g.n - j).min(PANEL);
+    for (r, acc_r) in acc.iter().enumerate().take(rows) {
+        store_row_avx2(g.c.0.add((i + r) * g.ldc + j), acc_r, cols, add);
+    }
+}
+
+/// Writes (or, with `add`, adds) the first `cols` of the 16 values of one tile row, held in
+/// two AVX2 registers, to `dst`.
+///
+/// # Safety
+/// AVX2 must be available and `dst` valid for `cols` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn store_row_avx2(
+    dst: *mut f32,
+    acc_r: &[std::arch::x86_64::__m256; 2],
+    cols: usize,
+    add: bool,
+) {
+    use std::arch::x86_64::*;
+    if cols == PANEL {
+        let (mut v0, mut v1) = (acc_r[0], acc_r[1]);
+        if add {
+            v0 = _mm256_add_ps(v0, _mm256_loadu_ps(dst));
+            v1 = _mm256_add_ps(v1, _mm256_loadu_ps(dst.add(8)));
+        }
+        _mm256_storeu_ps(dst, v0);
+        _mm256_storeu_ps(dst.add(8), v1);
+    } else {
+        let mut t = [0f32; PANEL];
+        _mm256_storeu_ps(t.as_mut_ptr(), acc_r[0]);
+        _mm256_storeu_ps(t.as_mut_ptr().add(8), acc_r[1]);
+        for (q, &v) in t.iter().enumerate().take(cols) {
+            let d = dst.add(q);
+            *d = if add { *d + v } else { v };
         }
     }
 }
@@ -1149,24 +1362,7 @@ unsafe fn drive_avx2(
             let j = p * PANEL;
             let cols = (n - j).min(PANEL);
             for (r, acc_r) in acc.iter().enumerate().take(rows) {
-                let dst = cp.add((i + r) * n + j);
-                if cols == PANEL {
-                    let (mut v0, mut v1) = (acc_r[0], acc_r[1]);
-                    if add {
-                        v0 = _mm256_add_ps(v0, _mm256_loadu_ps(dst));
-                        v1 = _mm256_add_ps(v1, _mm256_loadu_ps(dst.add(8)));
-                    }
-                    _mm256_storeu_ps(dst, v0);
-                    _mm256_storeu_ps(dst.add(8), v1);
-                } else {
-                    let mut t = [0f32; PANEL];
-                    _mm256_storeu_ps(t.as_mut_ptr(), acc_r[0]);
-                    _mm256_storeu_ps(t.as_mut_ptr().add(8), acc_r[1]);
-                    for (q, &v) in t.iter().enumerate().take(cols) {
-                        let d = dst.add(q);
-                        *d = if add { *d + v } else { v };
-                    }
-                }
+                store_row_avx2(cp.add((i + r) * n + j), acc_r, cols, add);
             }
         }
         i += MR;
@@ -1351,6 +1547,177 @@ mod tests {
                     sgemm(false, true, m, n, k, 1.0, &a, &w, 0.0, &mut c2);
                     for (x, y) in c[..m * n].iter().zip(&c2) {
                         assert!((x - y).abs() <= 1e-5 * (1.0 + y.abs()), "{kern:?} vs sgemm");
+                    }
+                }
+            }
+        }
+    }
+
+    /// Deterministic test values `((i·mul) mod modulus)·scale + offset`, exact in f32.
+    #[cfg(target_arch = "x86_64")]
+    fn pattern(len: usize, mul: usize, modulus: usize, scale: f32, offset: f32) -> Vec<f32> {
+        (0..len)
+            .map(|i| ((i * mul) % modulus) as f32 * scale + offset)
+            .collect()
+    }
+
+    /// The SIMD kernels available on this CPU (training products need one of them).
+    #[cfg(target_arch = "x86_64")]
+    fn simd_kerns() -> Vec<Kern> {
+        let mut kerns = Vec::new();
+        if crate::math::has_avx2() {
+            kerns.push(Kern::Avx2);
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            kerns.push(Kern::Avx512);
+        }
+        kerns
+    }
+
+    /// `C (+)= Aᵀ · op(B)` as the blocked kernels define it, in scalar code: per output, one
+    /// `mul_add` chain over each block of `KC` reduction rows, added to `C` block by block.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(clippy::too_many_arguments)]
+    fn blocked_reference(
+        tb: bool,
+        m: usize,
+        n: usize,
+        k: usize,
+        a: &[f32],
+        b: &[f32],
+        acc: bool,
+        c: &mut [f32],
+    ) {
+        for i in 0..m {
+            for j in 0..n {
+                let mut out = c[i * n + j];
+                let mut pc = 0;
+                while pc < k {
+                    let mut s = 0f32;
+                    for p in pc..(pc + KC).min(k) {
+                        let bv = if tb { b[j * k + p] } else { b[p * n + j] };
+                        s = a[p * m + i].mul_add(bv, s);
+                    }
+                    out = if acc || pc > 0 { out + s } else { s };
+                    pc += KC;
+                }
+                c[i * n + j] = out;
+            }
+        }
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn blocked_kernels_equal_a_scalar_fma_reference_bit_for_bit() {
+        // ragged rows (not multiples of 4, 6, 8 or 12), ragged panels, reductions across the
+        // 256-row blocks, both layouts of B, overwrite and accumulate
+        for &(m, n, k) in &[
+            (1usize, 1usize, 1usize),
+            (5, 16, 7),
+            (6, 17, 256),
+            (13, 35, 257),
+            (27, 64, 600),
+            (64, 192, 300),
+            (31, 5, 513),
+        ] {
+            let a = pattern(m * k, 7, 13, 0.31, -1.7);
+            let b = pattern(k * n, 5, 11, 0.23, -0.9);
+            for tb in [false, true] {
+                for acc in [false, true] {
+                    let c0 = pattern(m * n, 1, 3, 0.7, -0.5);
+                    let mut want = c0.clone();
+                    blocked_reference(tb, m, n, k, &a, &b, acc, &mut want);
+                    for kern in simd_kerns() {
+                        let mut c = c0.clone();
+                        c.push(f32::NAN);
+                        let g = Blocked {
+                            tb,
+                            m,
+                            n,
+                            k,
+                            a: SendPtr(a.as_ptr() as *mut f32),
+                            lda: m,
+                            b: SendPtr(b.as_ptr() as *mut f32),
+                            ldb: if tb { k } else { n },
+                            acc,
+                            c: SendPtr(c.as_mut_ptr()),
+                            ldc: n,
+                        };
+                        // SAFETY: the CPU has `kern`'s features; the buffers match the shapes.
+                        unsafe { g.run_with(kern) };
+                        assert!(c[m * n].is_nan(), "{kern:?} wrote past C");
+                        for (idx, (x, y)) in c.iter().zip(&want).enumerate() {
+                            assert_eq!(
+                                x.to_bits(),
+                                y.to_bits(),
+                                "{kern:?} tb={tb} acc={acc} {m}x{n}x{k} [{idx}]: {x} vs {y}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn blocked_reference_check_fails_on_another_summation_order() {
+        // the bit-for-bit check above can fail: one chain over all of k (no 256-row blocks)
+        // rounds differently from the blocked kernels
+        let (m, n, k) = (6usize, 16usize, 700usize);
+        let a = pattern(m * k, 7, 13, 0.31, -1.7);
+        let b = pattern(k * n, 5, 11, 0.23, -0.9);
+        let mut want = vec![0f32; m * n];
+        blocked_reference(false, m, n, k, &a, &b, false, &mut want);
+        let one_chain: Vec<f32> = (0..m * n)
+            .map(|o| {
+                let (i, j) = (o / n, o % n);
+                (0..k).fold(0f32, |s, p| a[p * m + i].mul_add(b[p * n + j], s))
+            })
+            .collect();
+        assert!(want
+            .iter()
+            .zip(&one_chain)
+            .any(|(x, y)| x.to_bits() != y.to_bits()));
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn packed_simd_kernels_equal_a_scalar_fma_reference_bit_for_bit() {
+        // every output of the packed kernels is one `mul_add` chain over k, so the AVX2 and
+        // AVX-512 drivers give the same floats; 64 columns take the AVX-512 6 × 64 tiles
+        for &(m, n, k) in &[
+            (1usize, 5usize, 3usize),
+            (7, 64, 45),
+            (13, 192, 64),
+            (50, 33, 130),
+        ] {
+            let a = pattern(m * k, 7, 13, 0.31, -1.7);
+            let w = pattern(n * k, 5, 11, 0.23, -0.9);
+            let mut packed = vec![0f32; packed_len(n, k)];
+            pack_nt(&w, n, k, &mut packed);
+            for acc in [false, true] {
+                let c0 = pattern(m * n, 1, 3, 0.7, -0.5);
+                let want: Vec<f32> = (0..m * n)
+                    .map(|o| {
+                        let (i, j) = (o / n, o % n);
+                        let s = (0..k).fold(0f32, |s, p| a[i * k + p].mul_add(w[j * k + p], s));
+                        if acc {
+                            c0[o] + s
+                        } else {
+                            s
+                        }
+                    })
+                    .collect();
+                for kern in simd_kerns() {
+                    let mut c = c0.clone();
+                    packed_run(kern, m, n, k, &a, &packed, acc, &mut c);
+                    for (idx, (x, y)) in c.iter().zip(&want).enumerate() {
+                        assert_eq!(
+                            x.to_bits(),
+                            y.to_bits(),
+                            "{kern:?} acc={acc} {m}x{n}x{k} [{idx}]"
+                        );
                     }
                 }
             }

@@ -123,10 +123,9 @@ fn acting_and_warm_training_iterations_allocate_nothing() {
         counts[1], counts[2],
         "warm iterations must not grow anything: {counts:?}"
     );
-    // With AVX-512 every training product runs on the crate's own kernels (packing into
-    // reused buffers), so a warm iteration allocates nothing at all.
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
+    // With AVX-512 or AVX2+FMA every training product runs on the crate's own kernels
+    // (packing into reused buffers), so a warm iteration allocates nothing at all.
+    if chorus_nn::blas::allocation_free() {
         assert_eq!(
             counts[1], 0,
             "warm training iteration allocated: {counts:?}"
