@@ -451,7 +451,8 @@ fn generation_allocates_nothing_once_warm() {
     if chorus_nn::blas::allocation_free() {
         assert_eq!(n, 0, "allocations in warm generate");
     } else {
-        // matrixmultiply's packing buffers: at most one per product per step
+        // matrixmultiply's packing buffers (a generous bound of 8 per token per call; not
+        // measured: no CPU without AVX2 has run this)
         assert!(n <= 5 * 7 * 8, "{n} allocations in warm generate");
     }
 }

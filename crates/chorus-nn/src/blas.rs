@@ -1480,14 +1480,7 @@ mod tests {
     fn packed_nt_matches_naive_for_every_kernel_and_acting_shape() {
         let mut kerns = vec![Kern::Portable];
         #[cfg(target_arch = "x86_64")]
-        {
-            if crate::math::has_avx2() {
-                kerns.push(Kern::Avx2);
-            }
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                kerns.push(Kern::Avx512);
-            }
-        }
+        kerns.extend(simd_kerns());
         // acting shapes (fc1 45→64, GRU 64→192, fc2 64→5, both halves of a 1000 batch) and
         // edges: rows not a multiple of any MR, columns not a multiple of 16, odd panel counts
         let ms = [1usize, 5, 6, 7, 12, 13, 17, 500, 1000];
