@@ -665,9 +665,10 @@ fn language_dataset_with_frozen_k_solves_the_referential_game() {
 /// cores (one tape each, `Mappo::set_agent_parallel`, on by default) gives the one-tape
 /// path's floats: three updates of 2 epochs × 2 minibatches, with value normalisation and
 /// dynamic weights, end with bit-identical parameters, gradients and statistics either way —
-/// No-Comm and Observations with 4 predators, No-Comm on `simple_spread`'s 3 agents (one on
-/// this core, two on the other) with the current-loss weights. On a one-core machine both
-/// runs take the one-tape path and this shows nothing.
+/// No-Comm, Observations and Emergent-Continuous (whose halves exchange the heard message and
+/// its gradient) with 4 predators, No-Comm on `simple_spread`'s 3 agents (one on this core,
+/// two on the other) with the current-loss weights. On a one-core machine both runs take the
+/// one-tape path and this shows nothing.
 #[test]
 fn agent_parallel_update_matches_the_one_tape_update() {
     let base = MappoConfig {
@@ -687,6 +688,12 @@ fn agent_parallel_update_matches_the_one_tape_update() {
             "predator_prey",
             "thesis-9x9",
             Comm::Observations,
+            base.clone(),
+        ),
+        (
+            "predator_prey",
+            "thesis-9x9",
+            Comm::EmergentContinuous,
             base.clone(),
         ),
         (

@@ -27,4 +27,4 @@ pub mod workloads;
 pub use error::NnError;
 pub use math::Act;
 pub use params::{ParamId, ParamInfo, Params};
-pub use tape::{Ids, Shape, Tape, Var};
+pub use tape::{Ids, Mark, Shape, Tape, Var};

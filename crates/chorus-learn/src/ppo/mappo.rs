@@ -616,6 +616,10 @@ pub struct Mappo {
     tokens: Vec<u32>,
     lengths: Vec<usize>,
     ctx: Vec<f32>,
+    /// Emergent-Continuous' heard message `[T·b, N·C]` and its gradient, exchanged between the
+    /// two tapes of [`Mappo::minibatch_by_agents`].
+    heard: Vec<f32>,
+    heard_grad: Vec<f32>,
     gen: Vec<u32>,
     denorm: Vec<f32>,
     denorm_final: Vec<f32>,
@@ -644,6 +648,8 @@ struct AgentScratch {
     hm: Vec<f32>,
     act: Vec<u32>,
     f: [Vec<f32>; 4],
+    /// An Emergent-Continuous context's columns of the heard message's gradient.
+    ctx_grad: Vec<f32>,
 }
 
 /// The second core's tape, scratch and gradient store ([`Mappo::minibatch_by_agents`]).
@@ -1151,6 +1157,8 @@ impl Mappo {
             tokens: Vec::new(),
             lengths: Vec::new(),
             ctx: Vec::new(),
+            heard: Vec::new(),
+            heard_grad: Vec::new(),
             gen: Vec::new(),
             denorm: Vec::new(),
             denorm_final: Vec::new(),
@@ -1644,7 +1652,7 @@ impl Mappo {
             }
         };
         if self.agent_parallel
-            && Self::agents_independent(comm, share)
+            && Self::agents_split(comm, share)
             && n >= 2
             && chorus_nn::pool::can_fork()
         {
@@ -1942,29 +1950,44 @@ impl Mappo {
         Ok(st)
     }
 
-    /// Whether one agent's part of the update reads nothing of another's: separate networks,
-    /// no messages between agents (Observations hears the joint observation, an input) and no
-    /// language losses.
-    fn agents_independent(comm: Comm, share: bool) -> bool {
-        !share && matches!(comm, Comm::None | Comm::NoComm | Comm::Observations)
+    /// Whether [`Mappo::minibatch_by_agents`] can record each half of the agents on its own
+    /// tape: separate networks, and agents that hear nothing of each other's networks
+    /// (Observations hears the joint observation, an input) or only each other's contexts
+    /// (Emergent-Continuous: one vector per agent and step, exchanged between the tapes).
+    /// No language losses, which mix every agent's encodings.
+    fn agents_split(comm: Comm, share: bool) -> bool {
+        !share
+            && matches!(
+                comm,
+                Comm::None | Comm::NoComm | Comm::Observations | Comm::EmergentContinuous
+            )
     }
 
-    /// Whether [`Mappo::minibatch`] may split the agents of variants whose agents share
-    /// nothing in the update over the two cores (default on). Both ways give the same floats
+    /// Whether [`Mappo::minibatch`] may split the agents over the two cores where
+    /// [`Mappo::agents_split`] allows (default on). Both ways give the same floats
     /// (`tests/mappo.rs` compares them); off, the ops themselves split their work.
     pub fn set_agent_parallel(&mut self, on: bool) {
         self.agent_parallel = on;
     }
 
-    /// [`Mappo::minibatch`] for variants whose agents share nothing in the update
-    /// ([`Mappo::agents_independent`]): agents `0..N/2` are recorded and back-propagated on
-    /// this thread's tape, the others on a second tape on the other core, every op inside
-    /// running on one thread: two forks per minibatch instead of one per large op (each
-    /// product, layer norm and GRU unroll above its size threshold).
+    /// [`Mappo::minibatch`] with agents `0..N/2` recorded and back-propagated on this thread's
+    /// tape and the others on a second tape on the other core, every op inside running on one
+    /// thread: a few forks per minibatch instead of one per large op (each product, layer norm
+    /// and GRU unroll above its size threshold), and the small ops between them run in
+    /// parallel too.
+    ///
+    /// Emergent-Continuous agents hear every agent's context, so the halves meet twice: after
+    /// the encoders, each tape gets a copy of the heard message `[T·b, N·C]` (one copy per agent,
+    /// as an input that keeps its gradient); after the backward pass through the heads and the
+    /// communication encoders ([`Tape::backward_until`]), the agents' gradients of their copies
+    /// are summed and each context receives its columns before the backward pass through the
+    /// encoders finishes ([`Tape::backward_rest`]).
     ///
     /// The floats are the one-tape path's: each agent's subgraph is the same, the gradient
-    /// reaching each agent's terms is the same product `(1·w)·(1/N)`, and the loss values
-    /// are combined by the same tape ops in agent order.
+    /// reaching each agent's terms is the same product `(1·w)·(1/N)`, the loss values are
+    /// combined by the same tape ops in agent order, and the heard message's gradient is summed
+    /// in the order the one-tape path's backward adds it (last agent first; each product adds
+    /// its result to the buffer at the end).
     fn minibatch_by_agents(
         &mut self,
         roll: &Rollout,
@@ -1976,6 +1999,7 @@ impl Mappo {
         let (t_len, b, h) = (roll.t_len, envs.len(), self.cfg.hidden);
         let rows = t_len * b;
         let comm = self.comm;
+        let exchange = comm == Comm::EmergentContinuous;
         let side = self
             .side
             .get_or_insert_with(|| Box::new(Side::new(&self.params)));
@@ -1993,35 +2017,104 @@ impl Mappo {
             &self.comm_nets,
             &self.mb_cont,
         );
+        let (nets_a, nets_b) = self.nets.split_at(half);
+        // the encoders of each half
+        let encode = |tp: &mut Tape, sc: &mut AgentScratch, lo: usize, nets: &[Nets]| {
+            tp.reset();
+            let cont = tp.input(mb_cont, &[t_len, b]);
+            let enc: Vec<Encoded> = nets
+                .iter()
+                .enumerate()
+                .map(|(k, nt)| {
+                    let i = lo + k;
+                    encode_agent(tp, p, nt, cns.get(i), layout, false, &mb, cont, i, sc)
+                })
+                .collect();
+            (cont, enc, tp.mark())
+        };
+        let ((cont_a, enc_a, mark_a), (cont_b, enc_b, mark_b)) = chorus_nn::pool::join(
+            || encode(&mut self.tape, &mut self.sc, 0, nets_a),
+            || encode(&mut side.tape, &mut side.sc, half, nets_b),
+        );
+        // Emergent-Continuous: the heard message, every agent's context in agent order
+        let heard = &mut self.heard;
+        heard.clear();
+        let mut c_dim = 0;
+        if exchange {
+            c_dim = cfg.context_dim;
+            heard.resize(rows * n * c_dim, 0.0);
+            let ctxs = enc_a
+                .iter()
+                .map(|e| self.tape.value(e.ctx.expect("speakers have a context")))
+                .chain(
+                    enc_b
+                        .iter()
+                        .map(|e| side.tape.value(e.ctx.expect("speakers have a context"))),
+                );
+            for (i, cx) in ctxs.enumerate() {
+                for (r, row) in cx.chunks_exact(c_dim).enumerate() {
+                    let o = (r * n + i) * c_dim;
+                    heard[o..o + c_dim].copy_from_slice(row);
+                }
+            }
+        }
+        let heard = &self.heard;
+        // each half's heads and PPO terms; Emergent-Continuous agents' copies of the message
         let record = |tp: &mut Tape,
                       sc: &mut AgentScratch,
                       lo: usize,
                       nets: &[Nets],
-                      vns: &mut [ValueNorm]|
-         -> Vec<AgentTerms> {
-            tp.reset();
-            let cont = tp.input(mb_cont, &[t_len, b]);
+                      vns: &mut [ValueNorm],
+                      cont: Var,
+                      enc: &[Encoded]|
+         -> (Vec<AgentTerms>, Vec<Var>) {
             // Observations: every agent hears the joint observation (a constant input)
-            let msg = (comm == Comm::Observations).then(|| {
+            let obs_msg = (comm == Comm::Observations).then(|| {
                 Self::critic_input(layout, None, mb.obs, rows, &mut sc.msg);
                 tp.input(&sc.msg, &[rows, sc.msg.len() / rows])
             });
             let mut out = Vec::with_capacity(nets.len());
-            for (k, (nt, vn)) in nets.iter().zip(vns).enumerate() {
+            let mut copies = Vec::with_capacity(nets.len());
+            for (k, ((nt, vn), &e)) in nets.iter().zip(vns).zip(enc).enumerate() {
                 let i = lo + k;
+                let msg = if exchange {
+                    let m = tp.input_with_grad(heard, &[rows, n * c_dim]);
+                    copies.push(m);
+                    Some(m)
+                } else {
+                    obs_msg
+                };
                 let cn = cns.get(i);
-                let e = encode_agent(tp, p, nt, cn, layout, false, &mb, cont, i, sc);
                 out.push(agent_terms(
                     tp, p, nt, cn, cfg, comm, &mb, cont, i, msg, e, vn, sc,
                 ));
             }
-            out
+            (out, copies)
         };
-        let (nets_a, nets_b) = self.nets.split_at(half);
         let (vn_a, vn_b) = self.value_norm.split_at_mut(half);
-        let (ta, tb) = chorus_nn::pool::join(
-            || record(&mut self.tape, &mut self.sc, 0, nets_a, vn_a),
-            || record(&mut side.tape, &mut side.sc, half, nets_b, vn_b),
+        let ((ta, copies_a), (tb, copies_b)) = chorus_nn::pool::join(
+            || {
+                record(
+                    &mut self.tape,
+                    &mut self.sc,
+                    0,
+                    nets_a,
+                    vn_a,
+                    cont_a,
+                    &enc_a,
+                )
+            },
+            || {
+                record(
+                    &mut side.tape,
+                    &mut side.sc,
+                    half,
+                    nets_b,
+                    vn_b,
+                    cont_b,
+                    &enc_b,
+                )
+            },
         );
         let mut st = MappoStats::default();
         for t in ta.iter().chain(&tb) {
@@ -2052,20 +2145,64 @@ impl Mappo {
         // each side's share of that total: the same ops above its agents' terms (the sum
         // divided by all N agents, then eq. 5.6), so each term receives the same gradient
         let inv_n = 1.0 / n as f32;
-        let backprop = |tp: &mut Tape, terms: &[AgentTerms], grads: &mut Params| {
+        let backprop = |tp: &mut Tape, terms: &[AgentTerms], grads: &mut Params, mark| {
             let actor: Vec<Var> = terms.iter().map(|t| t.actor).collect();
             let value: Vec<Var> = terms.iter().map(|t| t.value).collect();
             let la = scaled_sum(tp, &actor, inv_n);
             let lv = scaled_sum(tp, &value, inv_n);
             let total = total_of(tp, la, lv, None, w);
             grads.zero_grad();
-            tp.backward(total, grads);
+            if exchange {
+                tp.backward_until(total, mark, grads);
+            } else {
+                tp.backward(total, grads);
+            }
         };
         let side = self.side.as_mut().expect("made above");
         chorus_nn::pool::join(
-            || backprop(&mut self.tape, &ta, &mut self.params),
-            || backprop(&mut side.tape, &tb, &mut side.grads),
+            || backprop(&mut self.tape, &ta, &mut self.params, mark_a),
+            || backprop(&mut side.tape, &tb, &mut side.grads, mark_b),
         );
+        if exchange {
+            // the heard message's gradient: the agents' parts, last agent first
+            let g = &mut self.heard_grad;
+            g.clear();
+            let parts = copies_a
+                .iter()
+                .map(|&m| self.tape.grad(m))
+                .chain(copies_b.iter().map(|&m| side.tape.grad(m)));
+            for part in parts.rev() {
+                if g.is_empty() {
+                    g.extend_from_slice(part);
+                } else {
+                    for (a, &x) in g.iter_mut().zip(part) {
+                        *a += x;
+                    }
+                }
+            }
+            // each context takes its columns, then the encoders' backward finishes
+            let g = &self.heard_grad;
+            let finish = |tp: &mut Tape,
+                          sc: &mut AgentScratch,
+                          lo: usize,
+                          enc: &[Encoded],
+                          grads: &mut Params| {
+                for (k, e) in enc.iter().enumerate() {
+                    let i = lo + k;
+                    sc.ctx_grad.clear();
+                    for r in 0..rows {
+                        let o = (r * n + i) * c_dim;
+                        sc.ctx_grad.extend_from_slice(&g[o..o + c_dim]);
+                    }
+                    tp.add_grad(e.ctx.expect("speakers have a context"), &sc.ctx_grad);
+                }
+                tp.backward_rest(grads);
+            };
+            chorus_nn::pool::join(
+                || finish(&mut self.tape, &mut self.sc, 0, &enc_a, &mut self.params),
+                || finish(&mut side.tape, &mut side.sc, half, &enc_b, &mut side.grads),
+            );
+        }
         for k in half..n {
             let mut ranges = vec![self.params.range(self.nets[k].first, self.nets[k].last)];
             if let Some(cn) = self.comm_nets.get(k) {

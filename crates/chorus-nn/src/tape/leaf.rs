@@ -22,6 +22,14 @@ impl Tape {
         v
     }
 
+    /// An input like [`Tape::input`] whose gradient is kept: [`Tape::grad`] reads it after a
+    /// backward pass (a value copied from another tape, whose gradient goes back there).
+    pub fn input_with_grad(&mut self, data: &[f32], dims: &[usize]) -> Var {
+        let v = self.input(data, dims);
+        self.nodes[v.0 as usize].req = true;
+        v
+    }
+
     /// A constant filled with `value`.
     pub fn full(&mut self, dims: &[usize], value: f32) -> Var {
         let v = self.push(Shape::new(dims), false, Op::Leaf { param: None });

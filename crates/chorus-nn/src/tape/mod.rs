@@ -99,6 +99,11 @@ fn par_rows<const M: usize, const N: usize>(
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Var(u32);
 
+/// A point in a [`Tape`]'s recording ([`Tape::mark`]): the nodes recorded before it and after
+/// it are the two parts [`Tape::backward_until`] and [`Tape::backward_rest`] sweep.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Mark(u32);
+
 /// Handle to a list of integer ids (tokens, actions, targets) stored on a [`Tape`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Ids {
@@ -348,6 +353,8 @@ pub struct Tape {
     /// writes the node's gradient whole before anything else touches it, so the buffer needs
     /// no zero fill; `u32::MAX` for every other node (see `mark_grad_writers`).
     grad_writer: Vec<u32>,
+    /// The mark of a [`Tape::backward_until`] whose [`Tape::backward_rest`] has not run.
+    pending: Option<u32>,
 }
 
 impl Tape {
@@ -364,6 +371,7 @@ impl Tape {
         self.ints.clear();
         self.vars.clear();
         self.frozen = false;
+        self.pending = None;
     }
 
     /// Floats currently reserved by the value arena (for allocation tests and sizing).
@@ -463,6 +471,66 @@ impl Tape {
     /// Back-propagates from `out` with the given output gradient (the gradient of
     /// `Σ out ⊙ seed`).
     pub fn backward_seed(&mut self, out: Var, seed: &[f32], params: &mut Params) {
+        if self.seed_grads(out, seed) {
+            self.sweep(0, out.0 as usize + 1, params);
+        }
+    }
+
+    /// The current end of the recording, for [`Tape::backward_until`].
+    pub fn mark(&self) -> Mark {
+        Mark(self.nodes.len() as u32)
+    }
+
+    /// The first half of [`Tape::backward`]: back-propagates from the scalar `loss` through the
+    /// nodes recorded after `stop` only. The nodes before it hold the gradient that reached
+    /// them, not yet passed on: [`Tape::add_grad`] may add more (what the other half of a graph
+    /// split over two tapes sent them), then [`Tape::backward_rest`] passes it all on. The two
+    /// calls visit the nodes in [`Tape::backward`]'s order, so with nothing added in between
+    /// they give its floats. Why: one core's tape can then take gradient from a value that was
+    /// copied to the other core's tape mid-graph (the messages of Emergent-Continuous
+    /// agents) without recording both halves on one tape.
+    pub fn backward_until(&mut self, loss: Var, stop: Mark, params: &mut Params) {
+        assert_eq!(
+            self.node(loss).len,
+            1,
+            "backward_until: the loss must be a scalar"
+        );
+        assert!(
+            stop.0 <= loss.0 + 1,
+            "backward_until: the mark is after the loss"
+        );
+        self.pending = None;
+        if self.seed_grads(loss, &[1.0]) {
+            self.sweep(stop.0 as usize, loss.0 as usize + 1, params);
+            self.pending = Some(stop.0);
+        }
+    }
+
+    /// Adds `g` to the gradient held by `v`, recorded before the mark of the
+    /// [`Tape::backward_until`] call just made; [`Tape::backward_rest`] passes it on.
+    pub fn add_grad(&mut self, v: Var, g: &[f32]) {
+        let n = self.node(v);
+        assert!(
+            self.pending.is_some_and(|stop| v.0 < stop),
+            "add_grad: only between backward_until and backward_rest, on a node before the mark"
+        );
+        assert!(n.req, "add_grad: the node takes no gradient");
+        assert_eq!(n.len, g.len(), "add_grad: gradient size");
+        axpy1(&mut self.grads[n.off..n.off + n.len], g);
+    }
+
+    /// The second half of [`Tape::backward_until`]: back-propagates the gradients held by the
+    /// nodes before its mark (adding parameter gradients into `params.grad`). Does nothing
+    /// when no gradient flowed (a loss that needs none).
+    pub fn backward_rest(&mut self, params: &mut Params) {
+        if let Some(stop) = self.pending.take() {
+            self.sweep(0, stop as usize, params);
+        }
+    }
+
+    /// Zero-fills the gradient buffers up to `out` (except those their consumer writes whole)
+    /// and seeds `out`'s; false when no gradient flows into `out`.
+    fn seed_grads(&mut self, out: Var, seed: &[f32]) -> bool {
         let no = self.node(out);
         assert_eq!(no.len, seed.len(), "backward_seed: seed size");
         if self.grads.len() < self.vals.len() {
@@ -486,10 +554,15 @@ impl Tape {
             }
         }
         if !no.req {
-            return;
+            return false;
         }
         self.grads[no.off..no.off + no.len].copy_from_slice(seed);
-        for idx in (0..=out.0 as usize).rev() {
+        true
+    }
+
+    /// Runs the backward of nodes `lo..hi`, last first.
+    fn sweep(&mut self, lo: usize, hi: usize, params: &mut Params) {
+        for idx in (lo..hi).rev() {
             if !self.nodes[idx].req {
                 continue;
             }
