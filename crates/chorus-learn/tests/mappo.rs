@@ -17,10 +17,21 @@ fn trainer_comm(
     comm: Comm,
     seed: u64,
 ) -> OnPolicyTrainer {
+    trainer_lang(env, preset, cfg, comm, LanguageConfig::default(), seed)
+}
+
+fn trainer_lang(
+    env: &str,
+    preset: &str,
+    cfg: MappoConfig,
+    comm: Comm,
+    language: LanguageConfig,
+    seed: u64,
+) -> OnPolicyTrainer {
     let setup = OnPolicySetup {
         mappo: cfg,
         comm,
-        language: LanguageConfig::default(),
+        language,
         frames: 1_000_000,
         seed,
         language_stop_after: 0,
@@ -661,14 +672,15 @@ fn language_dataset_with_frozen_k_solves_the_referential_game() {
     assert!(acc >= 0.9, "exact match {acc}");
 }
 
-/// Splitting the agents of a variant whose agents share nothing in the update over the two
-/// cores (one tape each, `Mappo::set_agent_parallel`, on by default) gives the one-tape
-/// path's floats: three updates of 2 epochs × 2 minibatches, with value normalisation and
-/// dynamic weights, end with bit-identical parameters, gradients and statistics either way —
-/// No-Comm, Observations and Emergent-Continuous (whose halves exchange the heard message and
-/// its gradient) with 4 predators, No-Comm on `simple_spread`'s 3 agents (one on this core,
-/// two on the other) with the current-loss weights. On a one-core machine both runs take the
-/// one-tape path and this shows nothing.
+/// Splitting the agents over the two cores (one tape each, `Mappo::set_agent_parallel`, on by
+/// default) gives the one-tape path's floats: three updates of 2 epochs × 2 minibatches, with
+/// value normalisation and dynamic weights, end with bit-identical parameters, gradients and
+/// statistics either way — No-Comm, Observations, Emergent-Continuous (whose halves exchange
+/// the heard message and its gradient), Language and No-Comm+Language (language losses on 50
+/// of each minibatch's 240 items, copied to one tape), Oracle (all items) and
+/// Oracle+No-Language (a frozen encoder) with 4 predators, No-Comm on `simple_spread`'s 3
+/// agents (one on this core, two on the other) with the current-loss weights. On a one-core
+/// machine both runs take the one-tape path and this shows nothing.
 #[test]
 fn agent_parallel_update_matches_the_one_tape_update() {
     let base = MappoConfig {
@@ -682,19 +694,59 @@ fn agent_parallel_update_matches_the_one_tape_update() {
         dynamic_weights: true,
         ..MappoConfig::default()
     };
+    let small = LanguageConfig {
+        batch_size: 50,
+        ..LanguageConfig::default()
+    };
     let cases = [
-        ("predator_prey", "thesis-9x9", Comm::NoComm, base.clone()),
+        (
+            "predator_prey",
+            "thesis-9x9",
+            Comm::Language,
+            base.clone(),
+            small.clone(),
+        ),
+        (
+            "predator_prey",
+            "thesis-9x9",
+            Comm::NoCommLanguage,
+            base.clone(),
+            small.clone(),
+        ),
+        (
+            "predator_prey",
+            "thesis-9x9",
+            Comm::Oracle,
+            base.clone(),
+            LanguageConfig::default(),
+        ),
+        (
+            "predator_prey",
+            "thesis-9x9",
+            Comm::OracleNoLanguage,
+            base.clone(),
+            LanguageConfig::default(),
+        ),
+        (
+            "predator_prey",
+            "thesis-9x9",
+            Comm::NoComm,
+            base.clone(),
+            LanguageConfig::default(),
+        ),
         (
             "predator_prey",
             "thesis-9x9",
             Comm::Observations,
             base.clone(),
+            LanguageConfig::default(),
         ),
         (
             "predator_prey",
             "thesis-9x9",
             Comm::EmergentContinuous,
             base.clone(),
+            LanguageConfig::default(),
         ),
         (
             "simple_spread",
@@ -704,11 +756,12 @@ fn agent_parallel_update_matches_the_one_tape_update() {
                 dynamic_weights_current: true,
                 ..base.clone()
             },
+            LanguageConfig::default(),
         ),
     ];
-    for (env, preset, comm, cfg) in cases {
+    for (env, preset, comm, cfg, lang) in cases {
         let run = |parallel: bool| {
-            let mut tr = trainer_comm(env, preset, cfg.clone(), comm, 3);
+            let mut tr = trainer_lang(env, preset, cfg.clone(), comm, lang.clone(), 3);
             tr.learner.set_agent_parallel(parallel);
             let mut eps = Vec::new();
             let mut stats = Vec::new();

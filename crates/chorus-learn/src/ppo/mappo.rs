@@ -620,6 +620,10 @@ pub struct Mappo {
     /// two tapes of [`Mappo::minibatch_by_agents`].
     heard: Vec<f32>,
     heard_grad: Vec<f32>,
+    /// Copies of the joint-observation encodings and contexts the language losses sampled
+    /// (then their gradients), in [`Mappo::minibatch_by_agents`].
+    lang_je: Vec<f32>,
+    lang_cx: Vec<f32>,
     gen: Vec<u32>,
     denorm: Vec<f32>,
     denorm_final: Vec<f32>,
@@ -648,8 +652,11 @@ struct AgentScratch {
     hm: Vec<f32>,
     act: Vec<u32>,
     f: [Vec<f32>; 4],
-    /// An Emergent-Continuous context's columns of the heard message's gradient.
+    /// An Emergent-Continuous context's columns of the heard message's gradient, or the
+    /// gradient rows of an agent's sampled joint-observation encodings.
     ctx_grad: Vec<f32>,
+    /// The steps of those rows.
+    rows: Vec<u32>,
 }
 
 /// The second core's tape, scratch and gradient store ([`Mappo::minibatch_by_agents`]).
@@ -699,6 +706,26 @@ impl AgentTerms {
         st.actor_loss += self.actor_loss;
         st.value_loss += self.value_loss;
         st.entropy += self.entropy;
+    }
+}
+
+/// The messages `src: [T, E, N, ml]` of the minibatch's environments `envs`, `[T·b, N, ml]`
+/// in the minibatch's row order.
+fn gather_msgs(
+    src: &[u32],
+    t_len: usize,
+    envs: &[usize],
+    e_all: usize,
+    n: usize,
+    ml: usize,
+    out: &mut Vec<u32>,
+) {
+    out.clear();
+    for t in 0..t_len {
+        for &env in envs {
+            let o = (t * e_all + env) * n * ml;
+            out.extend_from_slice(&src[o..o + n * ml]);
+        }
     }
 }
 
@@ -1159,6 +1186,8 @@ impl Mappo {
             ctx: Vec::new(),
             heard: Vec::new(),
             heard_grad: Vec::new(),
+            lang_je: Vec::new(),
+            lang_cx: Vec::new(),
             gen: Vec::new(),
             denorm: Vec::new(),
             denorm_final: Vec::new(),
@@ -1641,22 +1670,15 @@ impl Mappo {
                 self.mb_cont.push(roll.cont[t * e_all + env]);
             }
         }
-        // per (t, env) of the minibatch, [T·b, N, ml] messages in the same row order
-        let gather_msgs = |src: &[u32], out: &mut Vec<u32>| {
-            out.clear();
-            for t in 0..t_len {
-                for &env in envs {
-                    let o = (t * e_all + env) * n * ml;
-                    out.extend_from_slice(&src[o..o + n * ml]);
-                }
-            }
-        };
+        let gather_msgs =
+            |src: &[u32], out: &mut Vec<u32>| gather_msgs(src, t_len, envs, e_all, n, ml, out);
+        let from_dataset = self.dataset.as_ref().is_some_and(|d| !d.is_empty());
         if self.agent_parallel
-            && Self::agents_split(comm, share)
+            && Self::agents_split(comm, share, from_dataset)
             && n >= 2
             && chorus_nn::pool::can_fork()
         {
-            return self.minibatch_by_agents(roll, envs, step);
+            return self.minibatch_by_agents(roll, envs, rng, step);
         }
         let mb = Batch {
             roll,
@@ -1762,7 +1784,6 @@ impl Mappo {
         let l_value = mean_of(tp, &value_terms);
         // language losses on a sample of (step, env, agent) items (seed-code §2.4)
         // the encodings they compare: from the dataset's stored examples or from the rollout
-        let from_dataset = self.dataset.as_ref().is_some_and(|d| !d.is_empty());
         let lang_in = if comm.language_losses() && from_dataset {
             let lm = self.language.as_ref().expect("language variants have one");
             let ds = self.dataset.as_ref().expect("checked above");
@@ -1951,16 +1972,15 @@ impl Mappo {
     }
 
     /// Whether [`Mappo::minibatch_by_agents`] can record each half of the agents on its own
-    /// tape: separate networks, and agents that hear nothing of each other's networks
-    /// (Observations hears the joint observation, an input) or only each other's contexts
-    /// (Emergent-Continuous: one vector per agent and step, exchanged between the tapes).
-    /// No language losses, which mix every agent's encodings.
-    fn agents_split(comm: Comm, share: bool) -> bool {
-        !share
-            && matches!(
-                comm,
-                Comm::None | Comm::NoComm | Comm::Observations | Comm::EmergentContinuous
-            )
+    /// tape: separate networks, and agents that meet only in values a few copies carry between
+    /// the tapes — Emergent-Continuous' heard contexts, the language encoder's encoding of the
+    /// token broadcasts (Language, Oracle, Oracle+No-Language), and the few encodings the
+    /// language losses sample from the rollout (Language, Oracle, No-Comm+Language).
+    /// Not Emergent-Discrete (its speakers' sampled tokens meet in the language encoder's
+    /// one-hot input) nor language losses on the dataset's examples (they re-encode every
+    /// agent's examples on one tape).
+    fn agents_split(comm: Comm, share: bool, from_dataset: bool) -> bool {
+        !share && comm != Comm::EmergentDiscrete && !(comm.language_losses() && from_dataset)
     }
 
     /// Whether [`Mappo::minibatch`] may split the agents over the two cores where
@@ -1976,30 +1996,38 @@ impl Mappo {
     /// and GRU unroll above its size threshold), and the small ops between them run in
     /// parallel too.
     ///
-    /// Emergent-Continuous agents hear every agent's context, so the halves meet twice: after
-    /// the encoders, each tape gets a copy of the heard message `[T·b, N·C]` (one copy per agent,
-    /// as an input that keeps its gradient); after the backward pass through the heads and the
-    /// communication encoders ([`Tape::backward_until`]), the agents' gradients of their copies
-    /// are summed and each context receives its columns before the backward pass through the
-    /// encoders finishes ([`Tape::backward_rest`]).
+    /// Where agents meet, the halves meet twice. After the encoders (this tape also records
+    /// the language encoder over the token broadcasts), each agent gets its own copy of what
+    /// it hears (Emergent-Continuous: every agent's context `[T·b, N·C]`; token variants: the
+    /// broadcast's encoding), an input that keeps its gradient, and this tape gets copies of
+    /// the encodings the language losses sample. After the backward pass through everything
+    /// recorded since ([`Tape::backward_until`]), the copies' gradients go back to what they
+    /// copy — the agents' parts of a heard message summed first — and the backward pass
+    /// through the encoders finishes ([`Tape::backward_rest`]).
     ///
     /// The floats are the one-tape path's: each agent's subgraph is the same, the gradient
     /// reaching each agent's terms is the same product `(1·w)·(1/N)`, the loss values are
-    /// combined by the same tape ops in agent order, and the heard message's gradient is summed
-    /// in the order the one-tape path's backward adds it (last agent first; each product adds
-    /// its result to the buffer at the end).
+    /// combined by the same tape ops in agent order, a heard message's gradient is summed in
+    /// the order the one-tape path's backward adds it (last agent first; each product adds its
+    /// result to the buffer at the end), and the encodings the language losses sampled take
+    /// two additions either way (the order of two additions to zero does not change a float).
     fn minibatch_by_agents(
         &mut self,
         roll: &Rollout,
         envs: &[usize],
+        rng: &mut Rng,
         step: bool,
     ) -> Result<MappoStats, LearnError> {
         let n = self.layout.n_agents;
         let half = n / 2;
         let (t_len, b, h) = (roll.t_len, envs.len(), self.cfg.hidden);
         let rows = t_len * b;
+        let (e_all, ml) = (roll.n_envs, roll.msg_len);
         let comm = self.comm;
         let exchange = comm == Comm::EmergentContinuous;
+        let token = comm.token_messages();
+        let lang = comm.language_losses() && !self.language_frozen;
+        let speaks = comm.speaks();
         let side = self
             .side
             .get_or_insert_with(|| Box::new(Side::new(&self.params)));
@@ -2017,8 +2045,15 @@ impl Mappo {
             &self.comm_nets,
             &self.mb_cont,
         );
+        let lm = self.language.as_ref();
+        // the token broadcasts every agent hears, padded for the language encoder
+        let mut width = 0;
+        if token {
+            gather_msgs(&roll.sent, t_len, envs, e_all, n, ml, &mut self.msgs);
+            width = broadcast_batch(&self.msgs, n, ml, &mut self.tokens, &mut self.lengths);
+        }
         let (nets_a, nets_b) = self.nets.split_at(half);
-        // the encoders of each half
+        // the encoders of each half (and this tape's encoding of the broadcasts)
         let encode = |tp: &mut Tape, sc: &mut AgentScratch, lo: usize, nets: &[Nets]| {
             tp.reset();
             let cont = tp.input(mb_cont, &[t_len, b]);
@@ -2030,36 +2065,81 @@ impl Mappo {
                     encode_agent(tp, p, nt, cns.get(i), layout, false, &mb, cont, i, sc)
                 })
                 .collect();
-            (cont, enc, tp.mark())
+            (cont, enc)
         };
-        let ((cont_a, enc_a, mark_a), (cont_b, enc_b, mark_b)) = chorus_nn::pool::join(
-            || encode(&mut self.tape, &mut self.sc, 0, nets_a),
-            || encode(&mut side.tape, &mut side.sc, half, nets_b),
+        let (tokens, lengths) = (&self.tokens, &self.lengths);
+        let ((cont_a, enc_a, m, mark_a), (cont_b, enc_b, mark_b)) = chorus_nn::pool::join(
+            || {
+                let tp = &mut self.tape;
+                let (cont, enc) = encode(tp, &mut self.sc, 0, nets_a);
+                let m = token.then(|| {
+                    let lm = lm.expect("token variants have a language");
+                    // Oracle+No-Language: the encoder is a fixed random function of the message
+                    tp.set_frozen(comm == Comm::OracleNoLanguage);
+                    let m = lm.encode_ids(tp, p, tokens, lengths, width);
+                    tp.set_frozen(false);
+                    m
+                });
+                (cont, enc, m, tp.mark())
+            },
+            || {
+                let (cont, enc) = encode(&mut side.tape, &mut side.sc, half, nets_b);
+                (cont, enc, side.tape.mark())
+            },
         );
-        // Emergent-Continuous: the heard message, every agent's context in agent order
+        let enc_of = |i: usize| if i < half { enc_a[i] } else { enc_b[i - half] };
+        // what every agent hears: Emergent-Continuous' contexts in agent order, or the
+        // broadcasts' encoding
         let heard = &mut self.heard;
         heard.clear();
-        let mut c_dim = 0;
+        let mut heard_dims = [0, 0];
+        let mut heard_grad = false;
         if exchange {
-            c_dim = cfg.context_dim;
-            heard.resize(rows * n * c_dim, 0.0);
-            let ctxs = enc_a
-                .iter()
-                .map(|e| self.tape.value(e.ctx.expect("speakers have a context")))
-                .chain(
-                    enc_b
-                        .iter()
-                        .map(|e| side.tape.value(e.ctx.expect("speakers have a context"))),
-                );
-            for (i, cx) in ctxs.enumerate() {
-                for (r, row) in cx.chunks_exact(c_dim).enumerate() {
-                    let o = (r * n + i) * c_dim;
-                    heard[o..o + c_dim].copy_from_slice(row);
+            let c = cfg.context_dim;
+            heard_dims = [rows, n * c];
+            heard_grad = true;
+            heard.resize(rows * n * c, 0.0);
+            for i in 0..n {
+                let tp = if i < half { &self.tape } else { &side.tape };
+                let cx = tp.value(enc_of(i).ctx.expect("speakers have a context"));
+                for (r, row) in cx.chunks_exact(c).enumerate() {
+                    let o = (r * n + i) * c;
+                    heard[o..o + c].copy_from_slice(row);
                 }
             }
+        } else if let Some(m) = m {
+            heard.extend_from_slice(self.tape.value(m));
+            heard_dims = [rows, heard.len() / rows];
+            heard_grad = self.tape.requires_grad(m);
+        }
+        // the language losses' sample of (step, env, agent) items (seed-code §2.4) and copies
+        // of their joint-observation encodings and contexts, item (r, i) at row r·N + i
+        if lang {
+            let lm = lm.expect("language variants have one");
+            let total = rows * n;
+            let k = lm.cfg.batch_size.min(total);
+            self.items.clear();
+            self.items.extend(0..total as u32);
+            partial_shuffle(&mut self.items, k, rng);
+            self.items.truncate(k);
+            let c = cfg.context_dim;
+            self.lang_je.clear();
+            self.lang_cx.clear();
+            for &it in &self.items {
+                let (r, i) = (it as usize / n, it as usize % n);
+                let tp = if i < half { &self.tape } else { &side.tape };
+                let e = enc_of(i);
+                self.lang_je
+                    .extend_from_slice(&tp.value(e.joint)[r * h..(r + 1) * h]);
+                if let Some(cx) = e.ctx {
+                    self.lang_cx
+                        .extend_from_slice(&tp.value(cx)[r * c..(r + 1) * c]);
+                }
+            }
+            gather_msgs(&roll.oracle, t_len, envs, e_all, n, ml, &mut self.msgs);
         }
         let heard = &self.heard;
-        // each half's heads and PPO terms; Emergent-Continuous agents' copies of the message
+        // each half's heads and PPO terms, each agent on its copy of what it hears
         let record = |tp: &mut Tape,
                       sc: &mut AgentScratch,
                       lo: usize,
@@ -2077,8 +2157,12 @@ impl Mappo {
             let mut copies = Vec::with_capacity(nets.len());
             for (k, ((nt, vn), &e)) in nets.iter().zip(vns).zip(enc).enumerate() {
                 let i = lo + k;
-                let msg = if exchange {
-                    let m = tp.input_with_grad(heard, &[rows, n * c_dim]);
+                let msg = if !heard.is_empty() {
+                    let m = if heard_grad {
+                        tp.input_with_grad(heard, &heard_dims)
+                    } else {
+                        tp.input(heard, &heard_dims)
+                    };
                     copies.push(m);
                     Some(m)
                 } else {
@@ -2092,17 +2176,30 @@ impl Mappo {
             (out, copies)
         };
         let (vn_a, vn_b) = self.value_norm.split_at_mut(half);
-        let ((ta, copies_a), (tb, copies_b)) = chorus_nn::pool::join(
+        let (je_vals, cx_vals, items, msgs) =
+            (&self.lang_je, &self.lang_cx, &self.items, &self.msgs);
+        let (tok_s, len_s) = (&mut self.tokens, &mut self.lengths);
+        let ((ta, copies_a, lang_vars), (tb, copies_b)) = chorus_nn::pool::join(
             || {
-                record(
-                    &mut self.tape,
-                    &mut self.sc,
-                    0,
-                    nets_a,
-                    vn_a,
-                    cont_a,
-                    &enc_a,
-                )
+                let tp = &mut self.tape;
+                let (terms, copies) = record(tp, &mut self.sc, 0, nets_a, vn_a, cont_a, &enc_a);
+                // the language losses on this tape, from the copies of the sampled encodings
+                let lang_vars = lang.then(|| {
+                    let lm = lm.expect("language variants have one");
+                    let k = items.len();
+                    let je = tp.input_with_grad(je_vals, &[k, h]);
+                    let cx = speaks.then(|| tp.input_with_grad(cx_vals, &[k, cfg.context_dim]));
+                    let losses = language_losses(
+                        lm,
+                        tp,
+                        p,
+                        (je, cx),
+                        (msgs, items, n, ml),
+                        (&mut *tok_s, &mut *len_s),
+                    );
+                    (losses, je, cx)
+                });
+                (terms, copies, lang_vars)
             },
             || {
                 record(
@@ -2120,6 +2217,10 @@ impl Mappo {
         for t in ta.iter().chain(&tb) {
             t.add_to(&mut st);
         }
+        if let Some(((lc, lk), _, _)) = lang_vars {
+            st.clip_loss = self.tape.value(lc)[0] as f64;
+            st.capt_loss = self.tape.value(lk)[0] as f64;
+        }
         // the loss values with the one-tape path's ops, agents in order
         let ct = &mut self.gen_tape;
         ct.reset();
@@ -2130,6 +2231,11 @@ impl Mappo {
         let (av, vv) = (leaves(|t| t.actor_val), leaves(|t| t.value_val));
         let l_actor = mean_of(ct, &av);
         let l_value = mean_of(ct, &vv);
+        let lang_leaves = lang_vars.map(|_| {
+            let lc = ct.input(&[st.clip_loss as f32], &[1]);
+            let lk = ct.input(&[st.capt_loss as f32], &[1]);
+            ((lc, st.clip_loss), (lk, st.capt_loss))
+        });
         weighted_total(
             ct,
             &self.cfg,
@@ -2138,21 +2244,27 @@ impl Mappo {
             self.updates,
             l_actor,
             l_value,
-            None,
+            lang_leaves,
             &mut st,
         )?;
         let w = st.weights;
         // each side's share of that total: the same ops above its agents' terms (the sum
-        // divided by all N agents, then eq. 5.6), so each term receives the same gradient
+        // divided by all N agents, then eq. 5.6), so each term receives the same gradient;
+        // the language losses are this side's
         let inv_n = 1.0 / n as f32;
-        let backprop = |tp: &mut Tape, terms: &[AgentTerms], grads: &mut Params, mark| {
+        let two_part = heard_grad || lang;
+        let backprop = |tp: &mut Tape,
+                        terms: &[AgentTerms],
+                        lang: Option<(Var, Var)>,
+                        grads: &mut Params,
+                        mark| {
             let actor: Vec<Var> = terms.iter().map(|t| t.actor).collect();
             let value: Vec<Var> = terms.iter().map(|t| t.value).collect();
             let la = scaled_sum(tp, &actor, inv_n);
             let lv = scaled_sum(tp, &value, inv_n);
-            let total = total_of(tp, la, lv, None, w);
+            let total = total_of(tp, la, lv, lang, w);
             grads.zero_grad();
-            if exchange {
+            if two_part {
                 tp.backward_until(total, mark, grads);
             } else {
                 tp.backward(total, grads);
@@ -2160,47 +2272,98 @@ impl Mappo {
         };
         let side = self.side.as_mut().expect("made above");
         chorus_nn::pool::join(
-            || backprop(&mut self.tape, &ta, &mut self.params, mark_a),
-            || backprop(&mut side.tape, &tb, &mut side.grads, mark_b),
+            || {
+                let l = lang_vars.map(|(losses, _, _)| losses);
+                backprop(&mut self.tape, &ta, l, &mut self.params, mark_a)
+            },
+            || backprop(&mut side.tape, &tb, None, &mut side.grads, mark_b),
         );
-        if exchange {
-            // the heard message's gradient: the agents' parts, last agent first
+        if two_part {
+            // a heard message's gradient: the agents' parts, last agent first
             let g = &mut self.heard_grad;
             g.clear();
-            let parts = copies_a
-                .iter()
-                .map(|&m| self.tape.grad(m))
-                .chain(copies_b.iter().map(|&m| side.tape.grad(m)));
-            for part in parts.rev() {
-                if g.is_empty() {
-                    g.extend_from_slice(part);
-                } else {
-                    for (a, &x) in g.iter_mut().zip(part) {
-                        *a += x;
+            if heard_grad {
+                let parts = copies_a
+                    .iter()
+                    .map(|&m| self.tape.grad(m))
+                    .chain(copies_b.iter().map(|&m| side.tape.grad(m)));
+                for part in parts.rev() {
+                    if g.is_empty() {
+                        g.extend_from_slice(part);
+                    } else {
+                        for (a, &x) in g.iter_mut().zip(part) {
+                            *a += x;
+                        }
                     }
                 }
             }
-            // each context takes its columns, then the encoders' backward finishes
-            let g = &self.heard_grad;
+            // the sampled encodings' gradients, item by item
+            let (gje, gcx) = (&mut self.lang_je, &mut self.lang_cx);
+            gje.clear();
+            gcx.clear();
+            if let Some((_, je, cx)) = lang_vars {
+                gje.extend_from_slice(self.tape.grad(je));
+                if let Some(cx) = cx {
+                    gcx.extend_from_slice(self.tape.grad(cx));
+                }
+            }
+            let (g, gje, gcx, items) =
+                (&self.heard_grad, &self.lang_je, &self.lang_cx, &self.items);
+            // each copied value takes its gradient back, then the encoders' backward finishes
             let finish = |tp: &mut Tape,
                           sc: &mut AgentScratch,
                           lo: usize,
                           enc: &[Encoded],
+                          m: Option<Var>,
                           grads: &mut Params| {
+                let c = cfg.context_dim;
                 for (k, e) in enc.iter().enumerate() {
                     let i = lo + k;
-                    sc.ctx_grad.clear();
-                    for r in 0..rows {
-                        let o = (r * n + i) * c_dim;
-                        sc.ctx_grad.extend_from_slice(&g[o..o + c_dim]);
+                    if exchange {
+                        sc.ctx_grad.clear();
+                        for r in 0..rows {
+                            let o = (r * n + i) * c;
+                            sc.ctx_grad.extend_from_slice(&g[o..o + c]);
+                        }
+                        tp.add_grad(e.ctx.expect("speakers have a context"), &sc.ctx_grad);
                     }
-                    tp.add_grad(e.ctx.expect("speakers have a context"), &sc.ctx_grad);
+                    if !gje.is_empty() {
+                        // agent i's sampled steps, in the sample's order
+                        sc.rows.clear();
+                        sc.ctx_grad.clear();
+                        sc.f[0].clear();
+                        for (j, &it) in items.iter().enumerate() {
+                            if it as usize % n == i {
+                                sc.rows.push(it / n as u32);
+                                sc.ctx_grad.extend_from_slice(&gje[j * h..(j + 1) * h]);
+                                if !gcx.is_empty() {
+                                    sc.f[0].extend_from_slice(&gcx[j * c..(j + 1) * c]);
+                                }
+                            }
+                        }
+                        tp.add_grad_rows(e.joint, &sc.rows, &sc.ctx_grad);
+                        if let Some(cx) = e.ctx.filter(|_| !gcx.is_empty()) {
+                            tp.add_grad_rows(cx, &sc.rows, &sc.f[0]);
+                        }
+                    }
+                }
+                if let Some(m) = m.filter(|_| !g.is_empty()) {
+                    tp.add_grad(m, g);
                 }
                 tp.backward_rest(grads);
             };
             chorus_nn::pool::join(
-                || finish(&mut self.tape, &mut self.sc, 0, &enc_a, &mut self.params),
-                || finish(&mut side.tape, &mut side.sc, half, &enc_b, &mut side.grads),
+                || finish(&mut self.tape, &mut self.sc, 0, &enc_a, m, &mut self.params),
+                || {
+                    finish(
+                        &mut side.tape,
+                        &mut side.sc,
+                        half,
+                        &enc_b,
+                        None,
+                        &mut side.grads,
+                    )
+                },
             );
         }
         for k in half..n {

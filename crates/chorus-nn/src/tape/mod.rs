@@ -519,6 +519,27 @@ impl Tape {
         axpy1(&mut self.grads[n.off..n.off + n.len], g);
     }
 
+    /// [`Tape::add_grad`] for some rows of `v` (rows of its last dim): adds row `j` of `g` to
+    /// row `rows[j]` of `v`'s gradient, in the order given.
+    pub fn add_grad_rows(&mut self, v: Var, rows: &[u32], g: &[f32]) {
+        let n = self.node(v);
+        assert!(
+            self.pending.is_some_and(|stop| v.0 < stop),
+            "add_grad_rows: only between backward_until and backward_rest, on a node before the mark"
+        );
+        assert!(n.req, "add_grad_rows: the node takes no gradient");
+        let w = n.shape.last();
+        assert_eq!(g.len(), rows.len() * w, "add_grad_rows: gradient size");
+        let dst = &mut self.grads[n.off..n.off + n.len];
+        for (&r, src) in rows.iter().zip(g.chunks_exact(w.max(1))) {
+            let r = r as usize;
+            assert!(r * w < n.len, "add_grad_rows: row {r} out of range");
+            for (d, &x) in dst[r * w..(r + 1) * w].iter_mut().zip(src) {
+                *d += x;
+            }
+        }
+    }
+
     /// The second half of [`Tape::backward_until`]: back-propagates the gradients held by the
     /// nodes before its mark (adding parameter gradients into `params.grad`). Does nothing
     /// when no gradient flowed (a loss that needs none).
