@@ -1789,10 +1789,7 @@ impl Mappo {
             let ds = self.dataset.as_ref().expect("checked above");
             // whole examples, every agent of each: the items of eq. 5.1–5.5
             let m = lm.cfg.batch_size.div_ceil(n).min(ds.len());
-            self.items.clear();
-            self.items.extend(0..ds.len() as u32);
-            partial_shuffle(&mut self.items, m, rng);
-            self.items.truncate(m);
+            sample_items(&mut self.items, ds.len(), m, rng);
             self.ds_obs.clear();
             self.msgs.clear();
             for &k in &self.items {
@@ -1847,10 +1844,7 @@ impl Mappo {
             let lm = self.language.as_ref().expect("language variants have one");
             let total = rows * n;
             let k = lm.cfg.batch_size.min(total);
-            self.items.clear();
-            self.items.extend(0..total as u32);
-            partial_shuffle(&mut self.items, k, rng);
-            self.items.truncate(k);
+            sample_items(&mut self.items, total, k, rng);
             // the critic's joint-observation encoding and the context c_comm of each sampled
             // item (r, i)
             let stacked_joint = tp.concat(&enc_joint);
@@ -2118,10 +2112,7 @@ impl Mappo {
             let lm = lm.expect("language variants have one");
             let total = rows * n;
             let k = lm.cfg.batch_size.min(total);
-            self.items.clear();
-            self.items.extend(0..total as u32);
-            partial_shuffle(&mut self.items, k, rng);
-            self.items.truncate(k);
+            sample_items(&mut self.items, total, k, rng);
             let c = cfg.context_dim;
             self.lang_je.clear();
             self.lang_cx.clear();
@@ -2537,6 +2528,15 @@ pub enum Heard<'a> {
 /// The first and last tensor of an LN-MLP block (registered consecutively).
 fn mlp_ids(m: &LnMlp) -> (ParamId, ParamId) {
     (m.in_norm.weight, m.out_norm.bias)
+}
+
+/// Sets `items` to a uniform sample of `k` of `0..total` drawn without replacement, in draw
+/// order (the language losses' items).
+fn sample_items(items: &mut Vec<u32>, total: usize, k: usize, rng: &mut Rng) {
+    items.clear();
+    items.extend(0..total as u32);
+    partial_shuffle(items, k, rng);
+    items.truncate(k);
 }
 
 /// Moves a uniform sample of `k` of `xs` to its front (partial Fisher–Yates): the language
