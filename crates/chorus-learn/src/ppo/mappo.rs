@@ -657,6 +657,8 @@ struct AgentScratch {
     ctx_grad: Vec<f32>,
     /// The steps of those rows.
     rows: Vec<u32>,
+    /// The gradient rows of its sampled contexts, at the same steps.
+    cx_grad: Vec<f32>,
 }
 
 /// The second core's tape, scratch and gradient store ([`Mappo::minibatch_by_agents`]).
@@ -1970,9 +1972,10 @@ impl Mappo {
     /// the tapes — Emergent-Continuous' heard contexts, the language encoder's encoding of the
     /// token broadcasts (Language, Oracle, Oracle+No-Language), and the few encodings the
     /// language losses sample from the rollout (Language, Oracle, No-Comm+Language).
-    /// Not Emergent-Discrete (its speakers' sampled tokens meet in the language encoder's
-    /// one-hot input) nor language losses on the dataset's examples (they re-encode every
-    /// agent's examples on one tape).
+    /// Not Emergent-Discrete (its speakers' straight-through decoders share the language
+    /// model's parameters, so two tapes would sum their gradients in another float order) nor
+    /// language losses on the dataset's examples (they re-encode every agent's examples on one
+    /// tape).
     fn agents_split(comm: Comm, share: bool, from_dataset: bool) -> bool {
         !share && comm != Comm::EmergentDiscrete && !(comm.language_losses() && from_dataset)
     }
@@ -2087,11 +2090,11 @@ impl Mappo {
         let heard = &mut self.heard;
         heard.clear();
         let mut heard_dims = [0, 0];
-        let mut heard_grad = false;
+        let mut heard_trains = false;
         if exchange {
             let c = cfg.context_dim;
             heard_dims = [rows, n * c];
-            heard_grad = true;
+            heard_trains = true;
             heard.resize(rows * n * c, 0.0);
             for i in 0..n {
                 let tp = if i < half { &self.tape } else { &side.tape };
@@ -2104,7 +2107,7 @@ impl Mappo {
         } else if let Some(m) = m {
             heard.extend_from_slice(self.tape.value(m));
             heard_dims = [rows, heard.len() / rows];
-            heard_grad = self.tape.requires_grad(m);
+            heard_trains = self.tape.requires_grad(m);
         }
         // the language losses' sample of (step, env, agent) items (seed-code §2.4) and copies
         // of their joint-observation encodings and contexts, item (r, i) at row r·N + i
@@ -2149,7 +2152,7 @@ impl Mappo {
             for (k, ((nt, vn), &e)) in nets.iter().zip(vns).zip(enc).enumerate() {
                 let i = lo + k;
                 let msg = if !heard.is_empty() {
-                    let m = if heard_grad {
+                    let m = if heard_trains {
                         tp.input_with_grad(heard, &heard_dims)
                     } else {
                         tp.input(heard, &heard_dims)
@@ -2243,7 +2246,7 @@ impl Mappo {
         // divided by all N agents, then eq. 5.6), so each term receives the same gradient;
         // the language losses are this side's
         let inv_n = 1.0 / n as f32;
-        let two_part = heard_grad || lang;
+        let two_part = heard_trains || lang;
         let backprop = |tp: &mut Tape,
                         terms: &[AgentTerms],
                         lang: Option<(Var, Var)>,
@@ -2273,7 +2276,7 @@ impl Mappo {
             // a heard message's gradient: the agents' parts, last agent first
             let g = &mut self.heard_grad;
             g.clear();
-            if heard_grad {
+            if heard_trains {
                 let parts = copies_a
                     .iter()
                     .map(|&m| self.tape.grad(m))
@@ -2282,9 +2285,7 @@ impl Mappo {
                     if g.is_empty() {
                         g.extend_from_slice(part);
                     } else {
-                        for (a, &x) in g.iter_mut().zip(part) {
-                            *a += x;
-                        }
+                        chorus_nn::blas::axpy1(g, part);
                     }
                 }
             }
@@ -2322,19 +2323,19 @@ impl Mappo {
                         // agent i's sampled steps, in the sample's order
                         sc.rows.clear();
                         sc.ctx_grad.clear();
-                        sc.f[0].clear();
+                        sc.cx_grad.clear();
                         for (j, &it) in items.iter().enumerate() {
                             if it as usize % n == i {
                                 sc.rows.push(it / n as u32);
                                 sc.ctx_grad.extend_from_slice(&gje[j * h..(j + 1) * h]);
                                 if !gcx.is_empty() {
-                                    sc.f[0].extend_from_slice(&gcx[j * c..(j + 1) * c]);
+                                    sc.cx_grad.extend_from_slice(&gcx[j * c..(j + 1) * c]);
                                 }
                             }
                         }
                         tp.add_grad_rows(e.joint, &sc.rows, &sc.ctx_grad);
                         if let Some(cx) = e.ctx.filter(|_| !gcx.is_empty()) {
-                            tp.add_grad_rows(cx, &sc.rows, &sc.f[0]);
+                            tp.add_grad_rows(cx, &sc.rows, &sc.cx_grad);
                         }
                     }
                 }

@@ -509,35 +509,35 @@ impl Tape {
     /// Adds `g` to the gradient held by `v`, recorded before the mark of the
     /// [`Tape::backward_until`] call just made; [`Tape::backward_rest`] passes it on.
     pub fn add_grad(&mut self, v: Var, g: &[f32]) {
-        let n = self.node(v);
-        assert!(
-            self.pending.is_some_and(|stop| v.0 < stop),
-            "add_grad: only between backward_until and backward_rest, on a node before the mark"
-        );
-        assert!(n.req, "add_grad: the node takes no gradient");
-        assert_eq!(n.len, g.len(), "add_grad: gradient size");
-        axpy1(&mut self.grads[n.off..n.off + n.len], g);
+        let dst = self.held_grad(v, "add_grad");
+        assert_eq!(dst.len(), g.len(), "add_grad: gradient size");
+        axpy1(dst, g);
     }
 
     /// [`Tape::add_grad`] for some rows of `v` (rows of its last dim): adds row `j` of `g` to
     /// row `rows[j]` of `v`'s gradient, in the order given.
     pub fn add_grad_rows(&mut self, v: Var, rows: &[u32], g: &[f32]) {
+        let w = self.node(v).shape.last();
+        let dst = self.held_grad(v, "add_grad_rows");
+        assert_eq!(g.len(), rows.len() * w, "add_grad_rows: gradient size");
+        for (&r, src) in rows.iter().zip(g.chunks_exact(w.max(1))) {
+            let r = r as usize;
+            assert!(r * w < dst.len(), "add_grad_rows: row {r} out of range");
+            axpy1(&mut dst[r * w..(r + 1) * w], src);
+        }
+    }
+
+    /// The gradient buffer of `v` between [`Tape::backward_until`] and
+    /// [`Tape::backward_rest`], for `what` to add to; panics outside that window, on a node
+    /// after the mark, or on one that takes no gradient.
+    fn held_grad(&mut self, v: Var, what: &str) -> &mut [f32] {
         let n = self.node(v);
         assert!(
             self.pending.is_some_and(|stop| v.0 < stop),
-            "add_grad_rows: only between backward_until and backward_rest, on a node before the mark"
+            "{what}: only between backward_until and backward_rest, on a node before the mark"
         );
-        assert!(n.req, "add_grad_rows: the node takes no gradient");
-        let w = n.shape.last();
-        assert_eq!(g.len(), rows.len() * w, "add_grad_rows: gradient size");
-        let dst = &mut self.grads[n.off..n.off + n.len];
-        for (&r, src) in rows.iter().zip(g.chunks_exact(w.max(1))) {
-            let r = r as usize;
-            assert!(r * w < n.len, "add_grad_rows: row {r} out of range");
-            for (d, &x) in dst[r * w..(r + 1) * w].iter_mut().zip(src) {
-                *d += x;
-            }
-        }
+        assert!(n.req, "{what}: the node takes no gradient");
+        &mut self.grads[n.off..n.off + n.len]
     }
 
     /// The second half of [`Tape::backward_until`]: back-propagates the gradients held by the
