@@ -576,6 +576,49 @@ mod tests {
         assert_eq!(g.positions(), &[0, 39]);
     }
 
+    /// The highest reward per step a pair can hold for ever: every cycle of joint positions
+    /// averages its edges' `(r(A) + r(B)) / 2`, and every edge is a 2-cycle (moves are
+    /// reversible, a wall's clamp is a self-loop), so the best edge is the best cycle.
+    fn best_held_reward(preset: &str, authors_actions: bool) -> f32 {
+        let mut cfg = ClimbingGridConfig::preset(preset).unwrap();
+        cfg.authors_actions = authors_actions;
+        let mut g = ClimbingGrid::new(cfg).unwrap();
+        let d = g.config().d;
+        let mut obs = vec![0.0; 2 * d];
+        let mut rew = [0.0; 2];
+        let mut best = f32::MIN;
+        for p0 in 0..d {
+            for p1 in 0..d {
+                let here = g.reward_at(&[p0, p1]);
+                for a0 in 0..3 {
+                    for a1 in 0..3 {
+                        g.reset_to_json(&serde_json::json!({"agents": [p0, p1]}), 0, &mut obs)
+                            .unwrap();
+                        g.step(&[a0, a1], &mut obs, &mut rew);
+                        assert_eq!(rew[0], g.reward_at(g.positions()));
+                        best = best.max((here + rew[0]) / 2.0);
+                    }
+                }
+            }
+        }
+        best
+    }
+
+    /// Why the authors' game is harder at high c+: with no "stay" a pair cannot sit on the
+    /// spike; the best it can hold is a 2-cycle through the spike or its neighbours (8.875 at
+    /// c+ = 50 and 5.75 at c+ = 100, i.e. 12 − c+/16, one cell off in the code's units; 3.775 at
+    /// c+ = 200), where the thesis' game holds 12 at every level.
+    #[test]
+    fn without_stay_the_spike_cannot_be_held() {
+        for preset in ["2a-c50", "2a-c100", "2a-c200"] {
+            assert_eq!(best_held_reward(preset, false), 12.0, "{preset}");
+        }
+        for (preset, best) in [("2a-c50", 8.875), ("2a-c100", 5.75), ("2a-c200", 3.775)] {
+            let got = best_held_reward(preset, true);
+            assert!((got - best).abs() < 1e-5, "{preset}: {got}");
+        }
+    }
+
     #[test]
     fn moves_stay_and_clamp() {
         let mut g = game(2, 30.0);
