@@ -181,6 +181,10 @@ pub struct ExperimentArgs {
     /// Only these algorithms, `qmix,qmix+jim,...`.
     #[arg(long, value_delimiter = ',')]
     pub algorithms: Option<Vec<String>>,
+    /// `key.path=value` override for every run (repeatable), applied after the file's own
+    /// and before the seed, e.g. `--set value.episode_copies=2`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
     /// Output folder (default: `out/<NAME>-<budget>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -339,6 +343,7 @@ pub fn experiment(a: &ExperimentArgs) -> Result<()> {
         jobs: a.jobs,
         settings: a.settings.clone(),
         algorithms: a.algorithms.clone(),
+        sets: a.sets.clone(),
         out: out.clone(),
         progress: true,
     };

@@ -34,6 +34,12 @@ pub struct ExperimentMeta {
     pub description: String,
     /// The run config every job starts from, relative to the experiment file.
     pub base: String,
+    /// Another experiment file (relative to this one) whose `[[algorithm]]` list this one
+    /// starts from, so that a variant of an experiment (e.g. `fig4.5-authors`) compares
+    /// exactly the same algorithms; this file's own `[[algorithm]]` entries replace those of
+    /// the same name and append the others.
+    #[serde(default)]
+    pub algorithms_from: Option<String>,
     /// Settings `ENV/PRESET` run by default.
     pub settings: Vec<String>,
     /// Seeds per (algorithm, setting) by default.
@@ -98,6 +104,7 @@ pub struct ExperimentFile {
     #[serde(default)]
     pub setting: BTreeMap<String, toml::Table>,
     /// The algorithms compared.
+    #[serde(default)]
     pub algorithm: Vec<AlgorithmSpec>,
 }
 
@@ -116,6 +123,9 @@ pub struct ExperimentOptions {
     pub settings: Option<Vec<String>>,
     /// Only these algorithms.
     pub algorithms: Option<Vec<String>>,
+    /// `key.path=value` overrides for every run, applied after the file's own (budget,
+    /// setting, algorithm) and before the seed: `chorus experiment --set`.
+    pub sets: Vec<String>,
     /// Output folder.
     pub out: PathBuf,
     /// Show progress.
@@ -175,9 +185,45 @@ pub fn locate(name: &str) -> Result<PathBuf> {
 
 /// Reads and checks an experiment file.
 pub fn load(path: &Path) -> Result<ExperimentFile> {
+    load_chain(path, &mut Vec::new())
+}
+
+/// [`load`], following `algorithms_from`; `seen` holds the files above `path` in the chain.
+fn load_chain(path: &Path, seen: &mut Vec<PathBuf>) -> Result<ExperimentFile> {
     let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let f: ExperimentFile = toml::from_str(&text)
+    let mut f: ExperimentFile = toml::from_str(&text)
         .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message().trim()))?;
+    for (i, a) in f.algorithm.iter().enumerate() {
+        if f.algorithm[..i].iter().any(|b| b.name == a.name) {
+            bail!("{}: algorithm `{}` defined twice", path.display(), a.name);
+        }
+    }
+    if let Some(from) = &f.experiment.algorithms_from {
+        let other = path.parent().unwrap_or(Path::new(".")).join(from);
+        let key = fs::canonicalize(&other).unwrap_or_else(|_| other.clone());
+        if seen.contains(&key) {
+            bail!(
+                "{}: `experiment.algorithms_from` loops back to {}",
+                path.display(),
+                other.display()
+            );
+        }
+        seen.push(key);
+        let g = load_chain(&other, seen).with_context(|| {
+            format!(
+                "{}: `experiment.algorithms_from = \"{from}\"`",
+                path.display()
+            )
+        })?;
+        let own = std::mem::take(&mut f.algorithm);
+        f.algorithm = g.algorithm;
+        for a in own {
+            match f.algorithm.iter_mut().find(|b| b.name == a.name) {
+                Some(b) => *b = a,
+                None => f.algorithm.push(a),
+            }
+        }
+    }
     if f.algorithm.is_empty() {
         bail!("{}: no [[algorithm]]", path.display());
     }
@@ -258,6 +304,7 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
                 if let Some(t) = a.per_budget.get(&o.budget) {
                     sets.extend(to_sets(t));
                 }
+                sets.extend(o.sets.iter().cloned());
                 sets.push(format!("run.seed={seed}"));
                 // `{seed}` and `{budget}` in a value (e.g. `run.init_from` of a fine-tuning
                 // experiment, which starts each seed from the same seed's earlier run)

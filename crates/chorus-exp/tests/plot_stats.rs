@@ -425,6 +425,7 @@ fn every_shipped_config_loads() {
                     jobs: 1,
                     settings: None,
                     algorithms: None,
+                    sets: Vec::new(),
                     out: std::env::temp_dir(),
                     progress: false,
                 };
@@ -477,4 +478,118 @@ fn curves_png_draws_explicit_bands() {
     c.band.pop();
     let err = plot::curves_png(&out_path("bad_band.png"), "t", "x", "y", &[c]).unwrap_err();
     assert!(matches!(err, PlotError::InvalidInput(_)), "{err}");
+}
+
+/// `chorus experiment --set` reaches every run's config, after the file's overrides, and a
+/// mistyped key fails at planning, naming the key.
+#[test]
+fn experiment_sets_reach_every_run_and_bad_keys_are_named() {
+    let p =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/fig4.5-authors.toml");
+    let f = chorus_exp::experiment::load(&p).unwrap();
+    let mut o = chorus_exp::experiment::ExperimentOptions {
+        budget: "quick".into(),
+        seeds: Some(2),
+        first_seed: 1,
+        jobs: 1,
+        settings: Some(vec!["climbing_grid/2a-c100".into()]),
+        algorithms: Some(vec!["qmix".into(), "qmix+jim".into()]),
+        sets: vec!["value.episode_copies=2".into(), "run.frames=1000".into()],
+        out: std::env::temp_dir(),
+        progress: false,
+    };
+    let (base, jobs) = chorus_exp::experiment::plan(&p, &f, &o).unwrap();
+    assert_eq!(jobs.len(), 4);
+    for j in &jobs {
+        let c = chorus_exp::config::Config::load(&base, &j.sets).unwrap();
+        assert_eq!(c.value.episode_copies, 2, "{}", j.algorithm);
+        // the budget's 400k frames is overridden: --set comes after the file
+        assert_eq!(c.run.frames, 1000, "{}", j.algorithm);
+    }
+    o.sets = vec!["value.episode_copy=2".into()];
+    let e = format!(
+        "{:#}",
+        chorus_exp::experiment::plan(&p, &f, &o).err().unwrap()
+    );
+    assert!(e.contains("value.episode_copy"), "{e}");
+}
+
+/// `experiment.algorithms_from` starts from another file's algorithms: `fig4.5-authors` runs
+/// exactly `fig4.5`'s; own entries replace same-named ones and append the rest; a loop or a
+/// missing file is an error naming it.
+#[test]
+fn algorithms_from_reuses_replaces_appends_and_reports_loops() {
+    let cfg = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+    let a = chorus_exp::experiment::load(&cfg.join("fig4.5-authors.toml")).unwrap();
+    let b = chorus_exp::experiment::load(&cfg.join("fig4.5.toml")).unwrap();
+    let names = |f: &chorus_exp::experiment::ExperimentFile| {
+        f.algorithm
+            .iter()
+            .map(|x| (x.name.clone(), x.set.clone()))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(names(&a), names(&b));
+    assert!(a.algorithm.len() >= 3);
+
+    let dir = std::env::temp_dir().join(format!("chorus-algfrom-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let head = |name: &str, from: &str| {
+        format!(
+            "[experiment]\nname = \"{name}\"\nfigure = \"x\"\nbase = \"climbing.toml\"\n\
+             algorithms_from = \"{from}\"\nsettings = [\"climbing_grid/2a-c30\"]\n\
+             [budget.quick]\n\"run.frames\" = 1000\n"
+        )
+    };
+    let own = "[[algorithm]]\nname = \"qmix\"\n[algorithm.set]\n\"value.lr\" = 0.001\n\
+               [[algorithm]]\nname = \"vdn\"\n[algorithm.set]\n\"algo.name\" = \"vdn\"\n";
+    let from = cfg.join("fig4.5.toml");
+    std::fs::write(dir.join("v.toml"), head("v", from.to_str().unwrap()) + own).unwrap();
+    let v = chorus_exp::experiment::load(&dir.join("v.toml")).unwrap();
+    let got: Vec<&str> = v.algorithm.iter().map(|x| x.name.as_str()).collect();
+    let mut want: Vec<&str> = b.algorithm.iter().map(|x| x.name.as_str()).collect();
+    want.push("vdn");
+    assert_eq!(got, want);
+    assert_eq!(
+        v.algorithm[0]
+            .set
+            .get("value.lr")
+            .and_then(|x| x.as_float()),
+        Some(0.001)
+    );
+    assert!(
+        v.algorithm[0].set.get("algo.intrinsic").is_none(),
+        "replaced, not merged"
+    );
+
+    std::fs::write(dir.join("p.toml"), head("p", "q.toml")).unwrap();
+    std::fs::write(dir.join("q.toml"), head("q", "p.toml")).unwrap();
+    let e = format!(
+        "{:#}",
+        chorus_exp::experiment::load(&dir.join("p.toml"))
+            .err()
+            .unwrap()
+    );
+    assert!(e.contains("loops back"), "{e}");
+    std::fs::write(dir.join("m.toml"), head("m", "missing.toml")).unwrap();
+    let e = format!(
+        "{:#}",
+        chorus_exp::experiment::load(&dir.join("m.toml"))
+            .err()
+            .unwrap()
+    );
+    assert!(e.contains("missing.toml"), "{e}");
+    let twice = own.to_string() + "[[algorithm]]\nname = \"vdn\"\n";
+    std::fs::write(
+        dir.join("t.toml"),
+        head("t", from.to_str().unwrap()) + &twice,
+    )
+    .unwrap();
+    let e = format!(
+        "{:#}",
+        chorus_exp::experiment::load(&dir.join("t.toml"))
+            .err()
+            .unwrap()
+    );
+    assert!(e.contains("`vdn` defined twice"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

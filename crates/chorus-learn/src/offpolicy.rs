@@ -106,6 +106,7 @@ pub struct OffPolicyTrainer {
     per_beta: LinearSchedule,
     frames_per_update: usize,
     batch_size: usize,
+    episode_copies: usize,
     beta: f32,
     /// Whether the learner and the intrinsic modules update side by side (see `new`).
     overlap: bool,
@@ -227,6 +228,7 @@ impl OffPolicyTrainer {
             },
             frames_per_update,
             batch_size: v.batch_size,
+            episode_copies: v.episode_copies,
             beta: setup.beta as f32,
             last_update: None,
             last_intrinsic_loss: None,
@@ -320,7 +322,9 @@ impl OffPolicyTrainer {
             if done {
                 st.terminated = out.terminated;
                 self.flush_intrinsic(&mut pending);
-                self.replay.push(&self.ep);
+                for _ in 0..self.episode_copies {
+                    self.replay.push(&self.ep);
+                }
                 self.episodes += 1;
             }
             if self.frames.is_multiple_of(self.frames_per_update as u64)

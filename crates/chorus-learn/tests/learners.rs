@@ -261,3 +261,35 @@ fn env_without_step_limit_and_bad_settings_are_errors() {
     let e = OffPolicyTrainer::new(env, &s).err().unwrap().to_string();
     assert!(e.contains("algo.intrinsic_mode"), "{e}");
 }
+
+/// `episode_copies = N` is the authors' buffer (seed-code §6): each episode fills N slots, so
+/// replay reaches a batch, and training starts, after `batch_size / N` episodes.
+#[test]
+fn episode_copies_fill_replay_and_start_training_as_the_authors_buffer() {
+    for (copies, first_update_episode) in [(1usize, 4u64), (2, 2)] {
+        let env = chorus_zoo::make("climbing_grid", Some("2a-c30")).unwrap();
+        let mut s = setup(Mixing::Qmix, 1000, 3);
+        s.value.batch_size = 4;
+        s.value.buffer_size = 10;
+        s.value.episode_copies = copies;
+        let mut tr = OffPolicyTrainer::new(env, &s).unwrap();
+        for ep in 1..=6u64 {
+            tr.train_episode().unwrap();
+            assert_eq!(
+                tr.replay_len(),
+                (ep as usize * copies).min(10),
+                "copies {copies}"
+            );
+            assert_eq!(
+                tr.last_update.is_some(),
+                ep >= first_update_episode,
+                "copies {copies}, episode {ep}"
+            );
+        }
+    }
+    let env = chorus_zoo::make("climbing_grid", Some("2a-c30")).unwrap();
+    let mut s = setup(Mixing::Qmix, 100, 1);
+    s.value.episode_copies = 0;
+    let e = OffPolicyTrainer::new(env, &s).err().unwrap().to_string();
+    assert!(e.contains("value.episode_copies"), "{e}");
+}

@@ -123,6 +123,12 @@ pub struct ValueConfig {
     /// One network for all agents, with a one-hot agent id input (false: separate networks,
     /// as every JIM script).
     pub shared_params: bool,
+    /// Replay slots each finished episode is written to (1). The authors' buffer wrote every
+    /// episode into as many consecutive slots as there are agents (seed-code §6: training then
+    /// starts after `batch_size / N` episodes, the buffer holds `buffer_size / N` distinct
+    /// episodes and each copy keeps its own priority); set it to the number of agents to
+    /// reproduce that loop. Not a method anyone proposes: only for comparing with their runs.
+    pub episode_copies: usize,
 }
 
 impl Default for ValueConfig {
@@ -149,6 +155,7 @@ impl Default for ValueConfig {
             eps_frames: 0,
             frames_per_update: 0,
             shared_params: false,
+            episode_copies: 1,
         }
     }
 }
@@ -180,6 +187,12 @@ impl ValueConfig {
         }
         if self.buffer_size < self.batch_size {
             return Err(invalid(&key("buffer_size"), "must be at least batch_size"));
+        }
+        if self.episode_copies == 0 || self.episode_copies > self.buffer_size {
+            return Err(invalid(
+                &key("episode_copies"),
+                "must be between 1 and buffer_size",
+            ));
         }
         for (k, v) in [
             ("per_alpha", self.per_alpha),
