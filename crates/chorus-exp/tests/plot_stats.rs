@@ -561,35 +561,19 @@ fn algorithms_from_reuses_replaces_appends_and_reports_loops() {
         "replaced, not merged"
     );
 
-    std::fs::write(dir.join("p.toml"), head("p", "q.toml")).unwrap();
+    // writes `name.toml` and returns the error its load gives
+    let load_err = |name: &str, text: String| {
+        let p = dir.join(format!("{name}.toml"));
+        std::fs::write(&p, text).unwrap();
+        format!("{:#}", chorus_exp::experiment::load(&p).err().unwrap())
+    };
     std::fs::write(dir.join("q.toml"), head("q", "p.toml")).unwrap();
-    let e = format!(
-        "{:#}",
-        chorus_exp::experiment::load(&dir.join("p.toml"))
-            .err()
-            .unwrap()
-    );
+    let e = load_err("p", head("p", "q.toml"));
     assert!(e.contains("loops back"), "{e}");
-    std::fs::write(dir.join("m.toml"), head("m", "missing.toml")).unwrap();
-    let e = format!(
-        "{:#}",
-        chorus_exp::experiment::load(&dir.join("m.toml"))
-            .err()
-            .unwrap()
-    );
+    let e = load_err("m", head("m", "missing.toml"));
     assert!(e.contains("missing.toml"), "{e}");
     let twice = own.to_string() + "[[algorithm]]\nname = \"vdn\"\n";
-    std::fs::write(
-        dir.join("t.toml"),
-        head("t", from.to_str().unwrap()) + &twice,
-    )
-    .unwrap();
-    let e = format!(
-        "{:#}",
-        chorus_exp::experiment::load(&dir.join("t.toml"))
-            .err()
-            .unwrap()
-    );
+    let e = load_err("t", head("t", from.to_str().unwrap()) + &twice);
     assert!(e.contains("`vdn` defined twice"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
