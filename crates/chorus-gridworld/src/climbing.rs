@@ -68,6 +68,12 @@ pub struct ClimbingGridConfig {
     /// by +1/3 cell per step, away from the spike (low cells) towards the plateau. Off by
     /// default: the thesis' game has the three actions it describes.
     pub authors_actions: bool,
+    /// Cell of each agent at every reset; empty (the default) draws starts uniformly and
+    /// independently, as the thesis and the authors' code do. Not a thesis setting: fixed
+    /// starts (e.g. on the plateau, `[30, 32]`) make the spike a place the agents have to
+    /// travel to, a test of exploration that uniform starts, which put the pair next to the
+    /// spike in some episodes, do not pose.
+    pub start_cells: Vec<usize>,
 }
 
 impl Default for ClimbingGridConfig {
@@ -80,6 +86,7 @@ impl Default for ClimbingGridConfig {
             r_plus: 12.0,
             r_minus: 0.0,
             authors_actions: false,
+            start_cells: Vec::new(),
         }
     }
 }
@@ -151,6 +158,24 @@ impl ClimbingGridConfig {
                 return Err(EnvError::bad_config(
                     NAME,
                     format!("{field} must be finite and non-negative, got {v}"),
+                ));
+            }
+        }
+        if !self.start_cells.is_empty() {
+            if self.start_cells.len() != self.n_agents {
+                return Err(EnvError::bad_config(
+                    NAME,
+                    format!(
+                        "start_cells has {} cells for {} agents",
+                        self.start_cells.len(),
+                        self.n_agents
+                    ),
+                ));
+            }
+            if let Some(&p) = self.start_cells.iter().find(|&&p| p >= self.d) {
+                return Err(EnvError::bad_config(
+                    NAME,
+                    format!("start_cells: cell {p} is outside 0..{}", self.d),
                 ));
             }
         }
@@ -380,8 +405,12 @@ impl Env for ClimbingGrid {
     fn reset(&mut self, seed: u64, obs: &mut [f32]) {
         self.rng = Rng::new(seed);
         let d = self.cfg.d;
-        for p in self.pos.iter_mut() {
-            *p = self.rng.index(d);
+        if self.cfg.start_cells.is_empty() {
+            for p in self.pos.iter_mut() {
+                *p = self.rng.index(d);
+            }
+        } else {
+            self.pos.copy_from_slice(&self.cfg.start_cells);
         }
         self.step = 0;
         self.write_obs(obs);
@@ -552,6 +581,41 @@ mod tests {
         assert_eq!(g4.reward_at(&[30, 32, 34, 32]), 0.0);
         // Agent 0 one cell off: 12 - 0.9 * 0.0625 = 11.94375.
         assert!((g4.reward_at(&[11, 8, 6, 8]) - 11.94375).abs() < 1e-5);
+    }
+
+    #[test]
+    fn start_cells_fix_every_reset_and_bad_ones_are_errors() {
+        let cfg = ClimbingGridConfig {
+            start_cells: vec![30, 32],
+            ..ClimbingGridConfig::default()
+        };
+        let mut g = ClimbingGrid::new(cfg.clone()).unwrap();
+        let mut obs = vec![0.0; 80];
+        for seed in 0..20 {
+            g.reset(seed, &mut obs);
+            assert_eq!(g.positions(), &[30, 32]);
+            assert_eq!((obs[30], obs[40 + 32]), (1.0, 1.0));
+            assert_eq!(obs.iter().sum::<f32>(), 2.0);
+        }
+        // the default still draws uniform starts
+        let mut u = ClimbingGrid::new(ClimbingGridConfig::default()).unwrap();
+        let starts: std::collections::HashSet<Vec<usize>> = (0..50)
+            .map(|seed| {
+                u.reset(seed, &mut obs);
+                u.positions().to_vec()
+            })
+            .collect();
+        assert!(starts.len() > 40, "{} distinct starts", starts.len());
+        for (cells, what) in [(vec![30], "2 agents"), (vec![30, 40], "outside 0..40")] {
+            let e = ClimbingGrid::new(ClimbingGridConfig {
+                start_cells: cells,
+                ..ClimbingGridConfig::default()
+            })
+            .err()
+            .unwrap()
+            .to_string();
+            assert!(e.contains("start_cells") && e.contains(what), "{e}");
+        }
     }
 
     #[test]
