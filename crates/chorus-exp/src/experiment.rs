@@ -96,6 +96,11 @@ pub struct AlgorithmSpec {
 pub struct ExperimentFile {
     /// What it is.
     pub experiment: ExperimentMeta,
+    /// Overrides for every job (`[set]`, e.g. the authors' action mapping of
+    /// `fig4.5-authors` on whatever level `--settings` picks), applied first, so that a
+    /// budget, setting or algorithm can still override them.
+    #[serde(default)]
+    pub set: toml::Table,
     /// Overrides per budget (`quick`, `full`): `"run.frames" = 600000`, …
     #[serde(default)]
     pub budget: BTreeMap<String, toml::Table>,
@@ -293,6 +298,7 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
                     format!("env.name=\"{env}\""),
                     format!("env.preset=\"{preset}\""),
                 ];
+                sets.extend(to_sets(&f.set));
                 sets.extend(to_sets(budget));
                 if let Some(t) = f.setting.get(setting) {
                     sets.extend(to_sets(t));

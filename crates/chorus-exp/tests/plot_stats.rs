@@ -577,3 +577,61 @@ fn algorithms_from_reuses_replaces_appends_and_reports_loops() {
     assert!(e.contains("`vdn` defined twice"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// An experiment's `[set]` reaches every job, on levels without a `[setting.…]` block too:
+/// `fig4.5-authors` plays the authors' game and `climbing-plateau-start` starts on the plateau
+/// on any 2-agent level `--settings` picks; on the 4-agent preset the latter's environment
+/// cannot be built (planning resolves configs but builds no environment: the run fails at its
+/// start, naming the key).
+#[test]
+fn experiment_wide_set_reaches_every_setting() {
+    let cfg = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+    let opts = |setting: &str| chorus_exp::experiment::ExperimentOptions {
+        budget: "quick".into(),
+        seeds: Some(1),
+        first_seed: 1,
+        jobs: 1,
+        settings: Some(vec![setting.into()]),
+        algorithms: Some(vec!["qmix".into()]),
+        sets: Vec::new(),
+        out: std::env::temp_dir(),
+        progress: false,
+    };
+    for (file, key, want) in [
+        (
+            "fig4.5-authors.toml",
+            "authors_actions",
+            serde_json::json!(true),
+        ),
+        (
+            "climbing-plateau-start.toml",
+            "start_cells",
+            serde_json::json!([30, 32]),
+        ),
+    ] {
+        let p = cfg.join(file);
+        let f = chorus_exp::experiment::load(&p).unwrap();
+        for level in ["2a-c30", "2a-c40", "2a-c70", "2a-c150"] {
+            let (base, jobs) =
+                chorus_exp::experiment::plan(&p, &f, &opts(&format!("climbing_grid/{level}")))
+                    .unwrap();
+            let c = chorus_exp::config::Config::load(&base, &jobs[0].sets).unwrap();
+            let env = c.env_overrides().unwrap_or_default();
+            assert_eq!(env.get(key), Some(&want), "{file} {level}: {env}");
+        }
+    }
+    let p = cfg.join("climbing-plateau-start.toml");
+    let f = chorus_exp::experiment::load(&p).unwrap();
+    let (base, jobs) =
+        chorus_exp::experiment::plan(&p, &f, &opts("climbing_grid/4a-c0.9")).unwrap();
+    let c = chorus_exp::config::Config::load(&base, &jobs[0].sets).unwrap();
+    let e = chorus_zoo::make_with(
+        &c.env.name,
+        c.env.preset.as_deref(),
+        c.env_overrides().as_ref(),
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(e.contains("start_cells has 2 cells for 4 agents"), "{e}");
+}
