@@ -484,3 +484,87 @@ fn copies_side_by_side_keep_their_own_episodes() {
         }
     }
 }
+
+/// The premise of JIM (thesis §4.7.1): a joint position neither agent's own novelty can point
+/// at — every agent has been to its cell, never both at once — is novel to the joint module.
+/// RND (eq. 4.1) trained on every joint cell of a 6 × 6 game except the 2 × 2 corner: JIM's
+/// novelty there stands out, LIM's (each agent's own cell) does not.
+#[test]
+fn jim_sees_a_joint_hole_that_lim_cannot() {
+    const D: usize = 6;
+    let layout = EpisodeLayout {
+        n_agents: 2,
+        obs_dims: vec![D, D],
+        n_actions: vec![3, 3],
+        max_len: 40,
+    };
+    let cfg = NoveltyConfig {
+        hidden: 32,
+        embed: 16,
+        lr: 1e-3,
+        ..NoveltyConfig::default()
+    };
+    let hole = |x: usize, y: usize| x < 2 && y < 2;
+    let cells: Vec<(usize, usize)> = (0..D)
+        .flat_map(|x| (0..D).map(move |y| (x, y)))
+        .filter(|&(x, y)| !hole(x, y))
+        .collect();
+    let rows = cells.len();
+    let mut joint = vec![0.0f32; rows * 2 * D];
+    let mut obs = vec![vec![0.0f32; rows * D]; 2];
+    for (r, &(x, y)) in cells.iter().enumerate() {
+        joint[r * 2 * D + x] = 1.0;
+        joint[r * 2 * D + D + y] = 1.0;
+        obs[0][r * D + x] = 1.0;
+        obs[1][r * D + y] = 1.0;
+    }
+    let (t, b) = (rows - 1, 1);
+    let obs_mask = vec![1.0f32; rows];
+    let mask = vec![1.0f32; t];
+    let actions = vec![vec![0u32; t]; 2];
+    let mut sets = [IntrinsicMode::Joint, IntrinsicMode::Local].map(|mode| {
+        let mut rng = Rng::new(3);
+        IntrinsicSet::new(IntrinsicAlgo::Rnd, mode, &cfg, &layout, &mut rng)
+            .unwrap()
+            .unwrap()
+    });
+    // RND's reward is the novelty of the next observation; mean novelty over the hole's
+    // cells and over the visited ones (LIM: both agents' entries).
+    let novelties = |s: &mut IntrinsicSet| {
+        let (mut vis, mut inside) = ((0.0f32, 0), (0.0f32, 0));
+        for x in 0..D {
+            for y in 0..D {
+                let mut o = vec![0.0f32; 2 * D];
+                o[x] = 1.0;
+                o[D + y] = 1.0;
+                let mut out = [0.0f32; 2];
+                s.reset(&o, D);
+                s.rewards(&o, D, &mut out);
+                let acc = if hole(x, y) { &mut inside } else { &mut vis };
+                acc.0 += out[0] + out[1];
+                acc.1 += 2;
+            }
+        }
+        (inside.0 / inside.1 as f32, vis.0 / vis.1 as f32)
+    };
+    let before = sets.each_mut().map(&novelties);
+    for _ in 0..600 {
+        for s in sets.iter_mut() {
+            s.train_on(&obs, &joint, &actions, &obs_mask, &mask, t, b)
+                .unwrap();
+        }
+    }
+    let after = sets.each_mut().map(novelties);
+    // What is left of each novelty after training, in the hole and at the visited cells.
+    let left = |k: usize| (after[k].0 / before[k].0, after[k].1 / before[k].1);
+    let ((j_hole, j_vis), (l_hole, l_vis)) = (left(0), left(1));
+    eprintln!("novelty left: JIM hole {j_hole} visited {j_vis}; LIM hole {l_hole} visited {l_vis}");
+    assert!(
+        j_hole > 3.0 * j_vis,
+        "JIM must keep the hole novel: {j_hole} of its novelty left there, {j_vis} elsewhere"
+    );
+    assert!(
+        l_hole < 0.25 * j_hole,
+        "LIM's agents have been to the hole's cells: {l_hole} of its novelty left there against JIM's {j_hole}"
+    );
+}
