@@ -1001,3 +1001,25 @@ fn summary_only_without_runs_names_the_folder() {
         "{e}"
     );
 }
+
+/// `--jobs 0` and `--seeds 0` are errors before anything runs (`--jobs 0` used to start the whole
+/// experiment on one job).
+#[test]
+fn zero_jobs_or_seeds_are_errors() {
+    let d = scratch("zerojobs");
+    for (flag, msg) in [
+        ("--jobs", "--jobs must be at least 1"),
+        ("--seeds", "--seeds must be at least 1"),
+    ] {
+        let e = fails(&[
+            "experiment",
+            "climbing_matrix",
+            flag,
+            "0",
+            "--out",
+            d.to_str().unwrap(),
+        ]);
+        assert!(e.contains(msg), "{flag} 0: {e}");
+    }
+    assert!(!d.join("summary.json").exists());
+}

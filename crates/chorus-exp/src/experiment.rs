@@ -343,16 +343,15 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
 
 /// Runs every job (skipping finished ones), then writes the summary and plots.
 pub fn run_experiment(name: &str, o: &ExperimentOptions) -> Result<Summary> {
+    if o.jobs == 0 {
+        bail!("--jobs must be at least 1");
+    }
     let path = locate(name)?;
     let f = load(&path)?;
     let (base, jobs) = plan(&path, &f, o)?;
     fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
     let exe = std::env::current_exe().context("locating the chorus binary")?;
-    let jobs_n = if f.experiment.exclusive {
-        1
-    } else {
-        o.jobs.max(1)
-    };
+    let jobs_n = if f.experiment.exclusive { 1 } else { o.jobs };
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let one_thread = f.experiment.exclusive || jobs_n >= cores;
     let todo: Vec<&Job> = jobs
