@@ -282,6 +282,7 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
         bail!("--seeds must be at least 1");
     }
     let mut jobs = Vec::new();
+    let mut envs_checked = std::collections::HashSet::new();
     for setting in &settings {
         let (env, preset) = setting
             .split_once('/')
@@ -319,9 +320,15 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
                         .replace("{seed}", &seed.to_string())
                         .replace("{budget}", &o.budget);
                 }
-                // resolve each job's config now, so a bad one fails before any run starts
-                Config::load(&base, &sets)
+                // resolve each job's config and build its environment now (once per distinct
+                // environment), so a bad one fails before any run starts
+                let cfg = Config::load(&base, &sets)
                     .with_context(|| format!("algorithm `{}`, setting `{setting}`", a.name))?;
+                let env_key = format!("{setting} {:?}", cfg.env_overrides());
+                if envs_checked.insert(env_key) {
+                    crate::run::make_env(&cfg)
+                        .with_context(|| format!("algorithm `{}`, setting `{setting}`", a.name))?;
+                }
                 let dir = o
                     .out
                     .join("runs")

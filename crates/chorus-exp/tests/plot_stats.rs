@@ -622,16 +622,15 @@ fn experiment_wide_set_reaches_every_setting() {
     }
     let p = cfg.join("climbing-plateau-start.toml");
     let f = chorus_exp::experiment::load(&p).unwrap();
-    let (base, jobs) =
-        chorus_exp::experiment::plan(&p, &f, &opts("climbing_grid/4a-c0.9")).unwrap();
-    let c = chorus_exp::config::Config::load(&base, &jobs[0].sets).unwrap();
-    let e = chorus_zoo::make_with(
-        &c.env.name,
-        c.env.preset.as_deref(),
-        c.env_overrides().as_ref(),
-    )
-    .err()
-    .unwrap()
-    .to_string();
-    assert!(e.contains("start_cells has 2 cells for 4 agents"), "{e}");
+    // planning builds each job's environment, so the 4-agent level fails before any run starts
+    let e = format!(
+        "{:#}",
+        chorus_exp::experiment::plan(&p, &f, &opts("climbing_grid/4a-c0.9"))
+            .err()
+            .unwrap()
+    );
+    assert!(
+        e.contains("start_cells has 2 cells for 4 agents") && e.contains("climbing_grid/4a-c0.9"),
+        "{e}"
+    );
 }
