@@ -14,7 +14,8 @@
 //!   `x` and every `y` is visited), the *marginal hole* (every cell whose `x` is within 2 of the
 //!   spike's) and a control without a hole — and the novelty inside against the visited cells';
 //! - `policy UPDATES SEED EPS`: JIM's and LIM's modules trained on the ε-greedy plateau
-//!   policy's visits, and their novelty at the spike.
+//!   policy's visits, and their novelty at the spike; `policy-plateau-start` the same with every
+//!   episode starting on the plateau (experiment `climbing-plateau-start`).
 //!
 //! ```sh
 //! cargo run --release -p chorus-learn --example joint_novelty -- density
@@ -56,9 +57,10 @@ fn main() {
     match mode {
         "density" => random_policy_density(seed),
         "holes" => holes(updates, seed, x),
-        "policy" => plateau_policy(updates, seed, x),
+        "policy" => plateau_policy(updates, seed, x, false),
+        "policy-plateau-start" => plateau_policy(updates, seed, x, true),
         _ => {
-            eprintln!("usage: joint_novelty density|holes|policy [UPDATES] [SEED] [HOLE_RATE|EPS]")
+            eprintln!("usage: joint_novelty density|holes|policy|policy-plateau-start [UPDATES] [SEED] [HOLE_RATE|EPS]")
         }
     }
 }
@@ -165,7 +167,7 @@ fn plateau_step(i: usize, p: &mut usize, eps: f64, rng: &mut Rng) {
 /// JIM's module (two-hot joint input, 64/128) and LIM's (agent 0's one-hot, 32/64) trained on
 /// the visits of the ε-greedy plateau policy (32 fresh episodes per update, uniform starts):
 /// how much more novel each finds the spike's cells than the cells it sees on average.
-fn plateau_policy(updates: usize, seed: u64, eps: f64) {
+fn plateau_policy(updates: usize, seed: u64, eps: f64, plateau_start: bool) {
     let mut rng = Rng::new(seed);
     let mut jim = Rnd::new(2 * D, 64, 128, 3, 1e-4, &mut rng).expect("valid RND sizes");
     let mut lim = Rnd::new(D, 32, 64, 3, 1e-4, &mut rng).expect("valid RND sizes");
@@ -179,7 +181,12 @@ fn plateau_policy(updates: usize, seed: u64, eps: f64) {
     let mut visits = vec![0u64; D * D];
     let (mut jn, mut ln) = (vec![0.0f32; D * D], vec![0.0f32; D]);
     let checkpoints = [0usize, 100, 300, 1000, 3000, 5000, 10000];
-    println!("plateau policy, eps {eps}, seed {seed}: novelty at the spike relative to the visit-weighted mean novelty");
+    let starts = if plateau_start {
+        "plateau starts"
+    } else {
+        "uniform starts"
+    };
+    println!("plateau policy, eps {eps}, {starts}, seed {seed}: novelty at the spike relative to the visit-weighted mean novelty");
     println!("updates | JIM: spike's 5x5 block | JIM: the spike cell | LIM (agent 0): its cells within 2 of 10 | LIM: cell 10 | JIM: block / mean over all 1600 cells | JIM: cells more novel than the block's mean (of 1600)");
     for u in 0..=updates {
         if checkpoints.contains(&u) || u == updates {
@@ -222,7 +229,11 @@ fn plateau_policy(updates: usize, seed: u64, eps: f64) {
         }
         let mut r = 0;
         while r < ROWS {
-            let mut pos = [rng.index(D), rng.index(D)];
+            let mut pos = if plateau_start {
+                PLATEAU
+            } else {
+                [rng.index(D), rng.index(D)]
+            };
             for _ in 0..D {
                 for (i, p) in pos.iter_mut().enumerate() {
                     plateau_step(i, p, eps, &mut rng);
