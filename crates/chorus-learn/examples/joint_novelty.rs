@@ -165,8 +165,9 @@ fn plateau_step(i: usize, p: &mut usize, eps: f64, rng: &mut Rng) {
 }
 
 /// JIM's module (two-hot joint input, 64/128) and LIM's (agent 0's one-hot, 32/64) trained on
-/// the visits of the ε-greedy plateau policy (32 fresh episodes per update, uniform starts):
-/// how much more novel each finds the spike's cells than the cells it sees on average.
+/// the visits of the ε-greedy plateau policy (32 fresh episodes per update, uniform starts or,
+/// with `plateau_start`, every episode from the plateau): how much more novel each finds the
+/// spike's cells than the cells it sees on average.
 fn plateau_policy(updates: usize, seed: u64, eps: f64, plateau_start: bool) {
     let mut rng = Rng::new(seed);
     let mut jim = Rnd::new(2 * D, 64, 128, 3, 1e-4, &mut rng).expect("valid RND sizes");
