@@ -15,12 +15,13 @@
 //!   spike's) and a control without a hole — and the novelty inside against the visited cells';
 //! - `policy UPDATES SEED EPS`: JIM's and LIM's modules trained on the ε-greedy plateau
 //!   policy's visits, and their novelty at the spike; `policy-plateau-start` the same with every
-//!   episode starting on the plateau (experiment `climbing-plateau-start`).
+//!   episode starting on the plateau (experiment `climbing-plateau-start`); with `MAPS_DIR`, heat
+//!   maps of JIM's final novelty and of the visits go there.
 //!
 //! ```sh
-//! cargo run --release -p chorus-learn --example joint_novelty -- density
-//! cargo run --release -p chorus-learn --example joint_novelty -- holes 10000 1 0
-//! cargo run --release -p chorus-learn --example joint_novelty -- policy 10000 1 0.1
+//! cargo run --release -p chorus-exp --example joint_novelty -- density
+//! cargo run --release -p chorus-exp --example joint_novelty -- holes 10000 1 0
+//! cargo run --release -p chorus-exp --example joint_novelty -- policy 10000 1 0.1 [MAPS_DIR]
 //! ```
 
 use chorus_learn::intrinsic::rnd::Rnd;
@@ -54,11 +55,13 @@ fn main() {
     let updates: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(3000);
     let seed: u64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(1);
     let x: f64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(0.0);
+    // `policy` modes: a folder for the heat maps of the final novelty and of the visits
+    let maps = args.get(5).map(std::path::PathBuf::from);
     match mode {
         "density" => random_policy_density(seed),
         "holes" => holes(updates, seed, x),
-        "policy" => plateau_policy(updates, seed, x, false),
-        "policy-plateau-start" => plateau_policy(updates, seed, x, true),
+        "policy" => plateau_policy(updates, seed, x, false, maps.as_deref()),
+        "policy-plateau-start" => plateau_policy(updates, seed, x, true, maps.as_deref()),
         _ => {
             eprintln!("usage: joint_novelty density|holes|policy|policy-plateau-start [UPDATES] [SEED] [HOLE_RATE|EPS]")
         }
@@ -168,7 +171,13 @@ fn plateau_step(i: usize, p: &mut usize, eps: f64, rng: &mut Rng) {
 /// the visits of the ε-greedy plateau policy (32 fresh episodes per update, uniform starts or,
 /// with `plateau_start`, every episode from the plateau): how much more novel each finds the
 /// spike's cells than the cells it sees on average.
-fn plateau_policy(updates: usize, seed: u64, eps: f64, plateau_start: bool) {
+fn plateau_policy(
+    updates: usize,
+    seed: u64,
+    eps: f64,
+    plateau_start: bool,
+    maps: Option<&std::path::Path>,
+) {
     let mut rng = Rng::new(seed);
     let mut jim = Rnd::new(2 * D, 64, 128, 3, 1e-4, &mut rng).expect("valid RND sizes");
     let mut lim = Rnd::new(D, 32, 64, 3, 1e-4, &mut rng).expect("valid RND sizes");
@@ -226,6 +235,9 @@ fn plateau_policy(updates: usize, seed: u64, eps: f64, plateau_start: bool) {
             );
         }
         if u == updates {
+            if let Some(dir) = maps {
+                write_maps(dir, &jn, &visits, eps, starts, updates);
+            }
             break;
         }
         let mut r = 0;
@@ -248,6 +260,46 @@ fn plateau_policy(updates: usize, seed: u64, eps: f64, plateau_start: bool) {
         }
         jim.train(&jb, &mask).expect("finite RND loss");
         lim.train(&lb, &mask).expect("finite RND loss");
+    }
+}
+
+/// Heat maps (agent 0's cell along x, agent 1's along y, as Fig. 4.4) of JIM's final novelty
+/// and of log10(1 + visits), into `dir`.
+fn write_maps(
+    dir: &std::path::Path,
+    novelty: &[f32],
+    visits: &[u64],
+    eps: f64,
+    starts: &str,
+    updates: usize,
+) {
+    std::fs::create_dir_all(dir).expect("creating the heat maps' folder");
+    let flip = |f: &dyn Fn(usize) -> f64| -> Vec<f64> {
+        (0..D * D).map(|k| f((k % D) * D + k / D)).collect()
+    };
+    let tag = format!("eps{eps}-{}", starts.replace(' ', "-"));
+    let nov = flip(&|c| novelty[c] as f64);
+    let vis = flip(&|c| (1.0 + visits[c] as f64).log10());
+    for (name, title, values) in [
+        (
+            "novelty",
+            format!("JIM novelty, {updates} updates, {starts}"),
+            nov,
+        ),
+        ("visits", format!("log10(1 + visits), {starts}"), vis),
+    ] {
+        let path = dir.join(format!("joint-{name}-{tag}.png"));
+        chorus_exp::plot::heatmap_png(
+            &path,
+            &title,
+            "agent 0's cell",
+            "agent 1's cell",
+            D,
+            D,
+            &values,
+        )
+        .expect("writing a heat map");
+        println!("wrote {}", path.display());
     }
 }
 
