@@ -38,6 +38,12 @@ const PLATEAU: [usize; 2] = [30, 32];
 fn near(p: usize, c: usize) -> bool {
     p.abs_diff(c) <= H
 }
+
+/// Whether joint cell `(x, y)` lies in the spike's `(2H+1) × (2H+1)` block.
+fn in_block(x: usize, y: usize) -> bool {
+    near(x, SPIKE.0) && near(y, SPIKE.1)
+}
+
 const ROWS: usize = 32 * 40;
 
 /// Whether joint cell `(x, y)` lies in a hole.
@@ -84,24 +90,26 @@ fn all_cells() -> Vec<f32> {
 fn holes(updates: usize, seed: u64, rate: f64) {
     let inp = 2 * D;
     let all = all_cells();
-    let holes: [(&str, InHole); 3] = [
-        ("joint hole", |x, y| near(x, SPIKE.0) && near(y, SPIKE.1)),
-        ("marginal hole", |x, _| near(x, SPIKE.0)),
-        ("no hole (control: the joint hole's cells)", |_, _| false),
+    // (name, cells left out of training, cells whose novelty is measured)
+    let holes: [(&str, InHole, InHole); 3] = [
+        ("joint hole", in_block, in_block),
+        (
+            "marginal hole",
+            |x, _| near(x, SPIKE.0),
+            |x, _| near(x, SPIKE.0),
+        ),
+        (
+            "no hole (control: the joint hole's cells)",
+            |_, _| false,
+            in_block,
+        ),
     ];
     let checkpoints = [0usize, 100, 300, 1000, 3000, 5000, 10000];
     println!("D = {D}, holes of half-width {H} around the spike {SPIKE:?}, hole visit rate {rate}, {ROWS} rows per update, seed {seed}");
     println!("hole | updates | mean RND visited | mean RND in hole (or corner) | ratio | hole cells above the visited cells' 90th percentile");
-    for (name, hole) in holes {
+    for (name, hole, in_hole) in holes {
         let mut rng = Rng::new(seed);
         let mut rnd = Rnd::new(inp, 64, 128, 3, 1e-4, &mut rng).expect("valid RND sizes");
-        let in_hole = |x: usize, y: usize| {
-            if name.starts_with("no hole") {
-                near(x, SPIKE.0) && near(y, SPIKE.1)
-            } else {
-                hole(x, y)
-            }
-        };
         let mut batch = vec![0.0f32; ROWS * inp];
         let mask = vec![1.0f32; ROWS];
         let mut nov = vec![0.0f32; D * D];
@@ -213,15 +221,13 @@ fn plateau_policy(
             };
             let jmean: f64 = (0..D * D).map(|c| wj(c) * jn[c] as f64).sum();
             let lmean: f64 = (0..D * D).map(|c| wj(c) * ln[c / D] as f64).sum();
-            let block: Vec<usize> = (0..D * D)
-                .filter(|&c| near(c / D, SPIKE.0) && near(c % D, SPIKE.1))
-                .collect();
+            let block: Vec<usize> = (0..D * D).filter(|&c| in_block(c / D, c % D)).collect();
             let jblock = block.iter().map(|&c| jn[c] as f64).sum::<f64>() / block.len() as f64;
             let lrow = (0..D)
                 .filter(|&x| near(x, SPIKE.0))
                 .map(|x| ln[x] as f64)
                 .sum::<f64>()
-                / 5.0;
+                / (2 * H + 1) as f64;
             // Is the spike's block special among the cells the policy rarely visits?
             let uniform = jn.iter().map(|&v| v as f64).sum::<f64>() / (D * D) as f64;
             let above = jn.iter().filter(|&&v| v as f64 > jblock).count();
@@ -338,7 +344,7 @@ fn random_policy_density(seed: u64) {
         }
         let mean = visits.iter().sum::<u64>() as f64 / (D * D) as f64;
         let block: Vec<u64> = (0..D * D)
-            .filter(|&c| near(c / D, SPIKE.0) && near(c % D, SPIKE.1))
+            .filter(|&c| in_block(c / D, c % D))
             .map(|c| visits[c])
             .collect();
         let block_mean = block.iter().sum::<u64>() as f64 / block.len() as f64;
@@ -347,12 +353,12 @@ fn random_policy_density(seed: u64) {
             .filter(|&c| near(c / D, SPIKE.0))
             .map(|c| visits[c] as f64)
             .sum::<f64>()
-            / (5 * D) as f64;
+            / ((2 * H + 1) * D) as f64;
         let col: f64 = (0..D * D)
             .filter(|&c| near(c % D, SPIKE.1))
             .map(|c| visits[c] as f64)
             .sum::<f64>()
-            / (5 * D) as f64;
+            / ((2 * H + 1) * D) as f64;
         let (b, r, c) = (block_mean / mean, row / mean, col / mean);
         println!(
             "{name}: visits in the spike's 5x5 block {b:.3}x the mean cell's (at the spike {:.3}x); agent 0 within 2 of its spike cell {r:.3}x, agent 1 {c:.3}x; block / (product of the two) {:.2}",

@@ -324,7 +324,12 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
                 // environment), so a bad one fails before any run starts
                 let cfg = Config::load(&base, &sets)
                     .with_context(|| format!("algorithm `{}`, setting `{setting}`", a.name))?;
-                let env_key = format!("{setting} {:?}", cfg.env_overrides());
+                let env_key = format!(
+                    "{} {:?} {:?}",
+                    cfg.env.name,
+                    cfg.env.preset,
+                    cfg.env_overrides()
+                );
                 if envs_checked.insert(env_key) {
                     crate::run::make_env(&cfg)
                         .with_context(|| format!("algorithm `{}`, setting `{setting}`", a.name))?;

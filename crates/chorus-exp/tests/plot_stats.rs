@@ -581,8 +581,8 @@ fn algorithms_from_reuses_replaces_appends_and_reports_loops() {
 /// An experiment's `[set]` reaches every job, on levels without a `[setting.…]` block too:
 /// `fig4.5-authors` plays the authors' game and `climbing-plateau-start` starts on the plateau
 /// on any 2-agent level `--settings` picks; on the 4-agent preset the latter's environment
-/// cannot be built (planning resolves configs but builds no environment: the run fails at its
-/// start, naming the key).
+/// cannot be built, and planning (which builds each job's environment) fails, naming the key
+/// and the setting.
 #[test]
 fn experiment_wide_set_reaches_every_setting() {
     let cfg = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
