@@ -275,15 +275,15 @@ pub fn parse_set(s: &str) -> Result<(String, toml::Value), ConfigError> {
     Ok((k.to_string(), value))
 }
 
+/// Deserialises `table` (unknown keys and wrong types are errors); `validate` is separate, since
+/// a combination of settings is judged only once every `--set` is applied.
 fn from_table(table: toml::Table, origin: &str) -> Result<Config, ConfigError> {
-    let cfg: Config = toml::Value::Table(table)
+    toml::Value::Table(table)
         .try_into()
         .map_err(|e: toml::de::Error| ConfigError::Invalid {
             origin: origin.into(),
             msg: e.message().trim().to_string(),
-        })?;
-    cfg.validate(origin)?;
-    Ok(cfg)
+        })
 }
 
 impl Config {
@@ -314,21 +314,27 @@ impl Config {
         // Deserialise the text itself first: its errors carry the line of the offending key,
         // and an error is blamed on the file before any --set is applied.
         let direct: Config = toml::from_str(text).map_err(located)?;
-        direct.validate(origin)?;
         if sets.is_empty() {
+            direct.validate(origin)?;
             return Ok(direct);
         }
         let mut merged: toml::Table = text.parse().map_err(located)?;
         let mut cfg = direct;
+        let mut keys = Vec::with_capacity(sets.len());
         for s in sets {
             let (k, v) = parse_set(s)?;
             set_path(&mut merged, &k, v).map_err(|msg| ConfigError::Invalid {
                 origin: format!("--set {k}"),
                 msg,
             })?;
-            // checked after each --set, so the error names the one that broke it
+            // deserialised after each --set, so an unknown key or a wrong type names the one
+            // that brought it
             cfg = from_table(merged.clone(), &format!("{origin} with --set {k}"))?;
+            keys.push(k);
         }
+        // The combination is checked once all are applied: `--set algo.name=qmix --set
+        // algo.comm=none` on a Language config is valid although its first half alone is not.
+        cfg.validate(&format!("{origin} with --set {}", keys.join(", --set ")))?;
         Ok(cfg)
     }
 
