@@ -259,8 +259,7 @@ fn packed_sgemm(
 
 #[cfg(target_arch = "x86_64")]
 fn has_avx512() -> bool {
-    static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *HAS.get_or_init(|| std::arch::is_x86_feature_detected!("avx512f"))
+    crate::math::v512::available()
 }
 
 /// Whether training products run on the crate's own kernels (AVX-512, or AVX2 with FMA)
@@ -864,9 +863,12 @@ impl Gemm {
     /// The pointers and strides must describe valid matrices of the stated sizes, `c` uniquely.
     unsafe fn run_par(self) {
         let macs = self.m * self.n * self.k;
-        if macs >= PAR_MIN_MACS && pool::can_fork() {
+        let fork = pool::can_fork();
+        if macs >= PAR_MIN_MACS {
             // Long reductions (weight gradients over a whole batch, k = rows): split k, so each
             // core packs half of both operands, and add the second half's product at the end.
+            // The split is made on one thread too (inside a fork, `CHORUS_NN_THREADS=1`), one
+            // half after the other, so that the floats do not depend on the thread count.
             if self.k >= 256 && self.k >= 4 * self.m.max(self.n) {
                 let k0 = (self.k / 2).div_ceil(8) * 8;
                 let len = self.m * self.n;
@@ -884,11 +886,16 @@ impl Gemm {
                     second.beta = 0.0;
                     second.c = SendPtr(buf.as_mut_ptr());
                     second.rsc = self.n as isize;
-                    // SAFETY: `first` writes C, `second` writes the private buffer.
-                    pool::join(
-                        move || unsafe { first.run() },
-                        move || unsafe { second.run() },
-                    );
+                    if fork {
+                        // SAFETY: `first` writes C, `second` writes the private buffer.
+                        pool::join(
+                            move || unsafe { first.run() },
+                            move || unsafe { second.run() },
+                        );
+                    } else {
+                        first.run();
+                        second.run();
+                    }
                     for i in 0..self.m {
                         let crow = std::slice::from_raw_parts_mut(
                             self.c.0.offset(i as isize * self.rsc),
@@ -899,6 +906,8 @@ impl Gemm {
                 });
                 return;
             }
+        }
+        if macs >= PAR_MIN_MACS && fork {
             if self.m >= 64 {
                 let m0 = (self.m / 2).div_ceil(8) * 8;
                 let mut top = self;
@@ -1103,7 +1112,7 @@ enum Kern {
 fn best_kern() -> Kern {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
+        if has_avx512() {
             return Kern::Avx512;
         }
         if crate::math::has_avx2() {
@@ -1557,8 +1566,10 @@ mod tests {
     /// The SIMD kernels available on this CPU (training products need one of them).
     #[cfg(target_arch = "x86_64")]
     fn simd_kerns() -> Vec<Kern> {
+        // what the CPU has, whatever `CHORUS_NN_SIMD` caps: these tests call the kernels directly
         let mut kerns = Vec::new();
-        if crate::math::has_avx2() {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
             kerns.push(Kern::Avx2);
         }
         if std::arch::is_x86_feature_detected!("avx512f") {

@@ -32,12 +32,46 @@ macro_rules! multiversion {
     };
 }
 
-/// Whether the running CPU has AVX2 and FMA (cached by the standard library).
+/// The instruction sets the dispatch chooses between, narrowest first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Simd {
+    /// Baseline code (and `matrixmultiply` for training products).
+    Portable,
+    /// AVX2 with FMA.
+    Avx2,
+    /// AVX-512F.
+    Avx512,
+}
+
+/// The widest instruction set the dispatch may use. `CHORUS_NN_SIMD` = `portable`, `avx2` or
+/// `avx512` caps what the CPU has, so that one machine can take the paths of a CPU without
+/// AVX-512 or AVX2: the same computations with other float roundings, e.g. to see whether a
+/// learning test's margin survives the kernels of another CPU. Unset, nothing is capped; an
+/// unknown value is reported once on stderr and ignored. Read once per process.
+pub fn simd_cap() -> Simd {
+    static CAP: std::sync::OnceLock<Simd> = std::sync::OnceLock::new();
+    *CAP.get_or_init(|| match std::env::var("CHORUS_NN_SIMD").as_deref() {
+        Ok("portable") => Simd::Portable,
+        Ok("avx2") => Simd::Avx2,
+        Ok("avx512") | Ok("") | Err(_) => Simd::Avx512,
+        Ok(other) => {
+            eprintln!(
+                "warning: CHORUS_NN_SIMD={other} is not `portable`, `avx2` or `avx512`; ignored"
+            );
+            Simd::Avx512
+        }
+    })
+}
+
+/// Whether the dispatch uses AVX2 and FMA: the CPU has them (cached by the standard library)
+/// and [`simd_cap`] allows them.
 #[inline(always)]
 pub fn has_avx2() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+            && simd_cap() >= Simd::Avx2
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -250,10 +284,14 @@ multiversion! {
 pub(crate) mod v512 {
     use std::arch::x86_64::*;
 
-    /// Whether the running CPU has AVX-512F (cached).
+    /// Whether the dispatch uses AVX-512F: the CPU has it and [`super::simd_cap`] allows it
+    /// (cached).
     pub(crate) fn available() -> bool {
         static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *HAS.get_or_init(|| std::arch::is_x86_feature_detected!("avx512f"))
+        *HAS.get_or_init(|| {
+            std::arch::is_x86_feature_detected!("avx512f")
+                && super::simd_cap() >= super::Simd::Avx512
+        })
     }
 
     /// `clamp(x, lo, hi)` keeping NaN (`max_ps`/`min_ps` return their second operand on NaN).

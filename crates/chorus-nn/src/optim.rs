@@ -127,7 +127,7 @@ macro_rules! dispatch {
 
 #[cfg(target_arch = "x86_64")]
 fn has_fma() -> bool {
-    std::arch::is_x86_feature_detected!("fma") && std::arch::is_x86_feature_detected!("avx2")
+    crate::math::has_avx2()
 }
 
 /// The FMA/AVX2 builds of the kernels: the same code, compiled with those features.
