@@ -5,9 +5,9 @@
 //! * **NaN means "missing"**: NaN entries are skipped (like numpy's `nanmean`, `nanstd`,
 //!   `nanquantile`), so a run that has not logged a value yet does not poison an aggregate.
 //!   Infinities are *not* skipped.
-//! * An aggregate over no (non-NaN) value is NaN, except [`std`], which is `0.0` for fewer
+//! * An aggregate over no (non-NaN) value is NaN, except [`std()`], which is `0.0` for fewer
 //!   than two values.
-//! * [`std`] is the **sample** standard deviation (divides by `n - 1`, numpy's `ddof=1`).
+//! * [`std()`] is the **sample** standard deviation (divides by `n - 1`, numpy's `ddof=1`).
 
 /// The non-NaN values of `xs`, in order.
 fn present(xs: &[f64]) -> impl Iterator<Item = f64> + '_ {
@@ -30,7 +30,7 @@ pub fn std(xs: &[f64]) -> f64 {
     mean_std(xs).1
 }
 
-/// `(mean(xs), std(xs))`: see [`mean`] and [`std`].
+/// `(mean(xs), std(xs))`: see [`mean`] and [`std()`].
 pub fn mean_std(xs: &[f64]) -> (f64, f64) {
     let m = mean(xs);
     let n = present(xs).count();

@@ -1980,8 +1980,9 @@ impl Mappo {
         !share && comm != Comm::EmergentDiscrete && !(comm.language_losses() && from_dataset)
     }
 
-    /// Whether [`Mappo::minibatch`] may split the agents over the two cores where
-    /// [`Mappo::agents_split`] allows (default on). Both ways give the same floats
+    /// Whether [`Mappo::minibatch`] may split the agents over the two cores where the variant
+    /// allows it (separate networks; not Emergent-Discrete, nor language losses on the
+    /// dataset's examples; default on). Both ways give the same floats
     /// (`tests/mappo.rs` compares them); off, the ops themselves split their work.
     pub fn set_agent_parallel(&mut self, on: bool) {
         self.agent_parallel = on;
