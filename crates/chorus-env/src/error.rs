@@ -9,8 +9,11 @@ pub enum EnvError {
     /// The number of actions does not match the number of agents.
     #[error("{env}: expected {expected} actions (one per agent), got {got}")]
     WrongActionCount {
+        /// The environment's name.
         env: String,
+        /// The count or length required.
         expected: usize,
+        /// The count or length given.
         got: usize,
     },
     /// An action index is outside the agent's action space.
@@ -18,36 +21,67 @@ pub enum EnvError {
         "{env}: action {action} of agent {agent} is out of range (agent has {n_actions} actions)"
     )]
     ActionOutOfRange {
+        /// The environment's name.
         env: String,
+        /// The agent index.
         agent: usize,
+        /// The action given.
         action: usize,
+        /// The agent's number of actions.
         n_actions: usize,
     },
     /// A caller buffer has the wrong length.
     #[error("{env}: {buffer} buffer has length {got}, expected {expected}")]
     WrongBuffer {
+        /// The environment's name.
         env: String,
+        /// Which buffer.
         buffer: &'static str,
+        /// The count or length required.
         expected: usize,
+        /// The count or length given.
         got: usize,
     },
     /// Moves supplied for scripted entities (Predator-Prey's preys) are malformed.
     #[error("{env}: invalid scripted moves: {reason}")]
-    BadScriptedMoves { env: String, reason: String },
+    BadScriptedMoves {
+        /// The environment's name.
+        env: String,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// An explicit state could not be used.
     #[error("{env}: invalid state: {reason}")]
-    BadState { env: String, reason: String },
+    BadState {
+        /// The environment's name.
+        env: String,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// The environment does not support the request.
     #[error("{env} does not support {what}")]
-    Unsupported { env: String, what: &'static str },
+    Unsupported {
+        /// The environment's name.
+        env: String,
+        /// The request.
+        what: &'static str,
+    },
     /// A configuration value is invalid.
     #[error("{env}: invalid configuration: {reason}")]
-    BadConfig { env: String, reason: String },
+    BadConfig {
+        /// The environment's name.
+        env: String,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// No environment or preset of that name.
     #[error("unknown {kind} '{name}'; known: {known}")]
     Unknown {
+        /// What was looked up (environment, preset).
         kind: String,
+        /// The name given.
         name: String,
+        /// The names that exist.
         known: String,
     },
 }

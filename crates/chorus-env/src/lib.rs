@@ -12,6 +12,7 @@
 //! at `obs[i * obs_stride .. i * obs_stride + obs_dims[i]]`. Where agents have different
 //! observation sizes (speaker–listener) the tail of the shorter rows is zero. Rewards are written
 //! per agent into a slice of length `n_agents`. Nothing here allocates per step.
+#![warn(missing_docs)]
 
 pub mod batch;
 pub mod error;

@@ -1,5 +1,6 @@
 //! The experiment layer of Chorus: configs, run folders, metrics, the experiment registry,
 //! statistics and plots. It turns learners (`chorus-learn`) into reproducible runs on disk.
+#![warn(missing_docs)]
 
 pub mod config;
 pub mod experiment;

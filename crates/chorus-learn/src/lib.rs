@@ -4,6 +4,7 @@
 //!
 //! This crate depends on the environment API and the network engine only; it knows nothing of
 //! files, configs on disk or the command line (that is `chorus-exp`).
+#![warn(missing_docs)]
 
 pub mod comm;
 pub mod error;

@@ -20,6 +20,7 @@
 //! `"objects"` (box pushing; the landmark must sit on a corner), `"goal_landmarks"` and optional
 //! `"comm"` (simple_reference), `"goal_landmark"` and optional `"comm"` (speaker–listener).
 //! Keys a task does not use, wrong counts and non-finite numbers are [`chorus_env::EnvError::BadState`].
+#![warn(missing_docs)]
 
 mod common;
 

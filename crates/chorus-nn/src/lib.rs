@@ -6,7 +6,7 @@
 //! All parameters of a model live in one [`Params`] store: one contiguous value buffer and one
 //! contiguous gradient buffer, so optimisers, gradient clipping, target-network copies and
 //! checkpoints are single passes over flat slices.
-
+#![warn(missing_docs)]
 // Numeric kernels index several equal-length slices in lock-step; index loops say that best.
 #![allow(clippy::needless_range_loop)]
 

@@ -8,6 +8,7 @@
 //! [`Rng::split`] derives an independent child stream (for one environment copy of a batch, one
 //! seed of an experiment, one network initialiser) without disturbing the reproducibility of the
 //! parent's later draws.
+#![warn(missing_docs)]
 
 use serde::{Deserialize, Serialize};
 

@@ -30,6 +30,7 @@
 //! [`make`] returns a `Box<dyn Env>`; [`visit`] hands a typed constructor to an
 //! [`EnvVisitor`], so that hot loops (benchmarks, batched learners) can be monomorphised over the
 //! concrete environment type.
+#![warn(missing_docs)]
 
 use chorus_env::batch::VecEnv;
 use chorus_env::matrix::{
