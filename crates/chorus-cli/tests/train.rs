@@ -410,10 +410,60 @@ name = "qmix+jim"
             "{p}"
         );
     }
-    // a second call reuses the finished runs
-    let t0 = Instant::now();
+    // marl_eval.json: env → task → algorithm → run_SEED → step_i …, absolute_metrics last, with
+    // each evaluation's mean greedy return and success rate from eval.csv
+    let text = read(&out.join("marl_eval.json"));
+    let m: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for alg in ["qmix", "qmix+jim"] {
+        for seed in [1, 2] {
+            let run = &m["climbing_grid"]["2a-c200"][alg][format!("run_{seed}")];
+            let dir = out
+                .join("runs")
+                .join(alg)
+                .join("climbing_grid_2a-c200")
+                .join(format!("seed{seed}"));
+            let rows: Vec<Vec<f64>> = read(&dir.join("eval.csv"))
+                .lines()
+                .skip(1)
+                .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+                .collect();
+            assert_eq!(rows.len(), 2, "{alg} {seed}");
+            assert_eq!(run.as_object().unwrap().len(), rows.len() + 1);
+            for (i, r) in rows.iter().enumerate() {
+                let st = &run[format!("step_{i}")];
+                assert_eq!(st["step_count"].as_f64().unwrap(), r[0]);
+                assert_eq!(st["episode_return"][0].as_f64().unwrap(), r[1]);
+                assert_eq!(st["success_rate"][0].as_f64().unwrap(), r[3]);
+            }
+            let last = rows.last().unwrap();
+            assert_eq!(
+                run["absolute_metrics"]["episode_return"][0]
+                    .as_f64()
+                    .unwrap(),
+                last[1]
+            );
+        }
+    }
+    // marl-eval takes a run's keys in file order, its last one as absolute_metrics
+    let (s0, s1, abs) = (
+        text.find("\"step_0\"").unwrap(),
+        text.find("\"step_1\"").unwrap(),
+        text.find("\"absolute_metrics\"").unwrap(),
+    );
+    assert!(s0 < s1 && s1 < abs, "{text}");
+    // a second call reuses the finished runs: their result files are not written again
+    let result = out
+        .join("runs")
+        .join("qmix")
+        .join("climbing_grid_2a-c200")
+        .join("seed1")
+        .join("result.json");
+    let before = std::fs::metadata(&result).unwrap().modified().unwrap();
     ok(&args);
-    assert!(t0.elapsed() < Duration::from_secs(20));
+    assert_eq!(
+        std::fs::metadata(&result).unwrap().modified().unwrap(),
+        before
+    );
     let e = fails(&[
         "experiment",
         exp.to_str().unwrap(),

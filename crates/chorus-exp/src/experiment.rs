@@ -748,6 +748,10 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
         out.join("summary.json"),
         serde_json::to_string_pretty(&summary)?,
     )?;
+    fs::write(
+        out.join("marl_eval.json"),
+        serde_json::to_string_pretty(&crate::marl_eval::from_jobs(jobs))?,
+    )?;
     let plots = out.join("plots");
     fs::create_dir_all(&plots)?;
     let mut md = format!(

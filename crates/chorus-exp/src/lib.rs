@@ -5,6 +5,7 @@
 pub mod config;
 pub mod experiment;
 pub mod interact;
+pub mod marl_eval;
 pub mod plot;
 pub mod run;
 pub mod stats;
