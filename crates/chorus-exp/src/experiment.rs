@@ -550,9 +550,8 @@ pub fn train_returns(episodes_csv: &str, grid: &[f64]) -> (Vec<(f64, f64)>, Opti
     (curve, tail)
 }
 
-/// The last evaluation's `message_accuracy` column, if the run has one.
-fn read_final_message_accuracy(dir: &Path) -> Option<f64> {
-    let text = fs::read_to_string(dir.join("eval.csv")).ok()?;
+/// The last evaluation's `message_accuracy` column of an `eval.csv` text, if it has one.
+fn final_message_accuracy(text: &str) -> Option<f64> {
     let mut lines = text.lines();
     let col = lines
         .next()?
@@ -603,10 +602,8 @@ pub fn message_curve(text: &str) -> Vec<(f64, f64)> {
         .collect()
 }
 
-fn read_eval(dir: &Path) -> Vec<(f64, f64)> {
-    let Ok(text) = fs::read_to_string(dir.join("eval.csv")) else {
-        return Vec::new();
-    };
+/// `(step, return_mean)` of every evaluation in an `eval.csv` text.
+fn eval_curve(text: &str) -> Vec<(f64, f64)> {
     text.lines()
         .skip(1)
         .filter_map(|l| {
@@ -646,6 +643,7 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
     let mut msg_curves: BTreeMap<String, Vec<Curve>> = BTreeMap::new();
     let mut train_curves: BTreeMap<String, Vec<Curve>> = BTreeMap::new();
     let median = f.experiment.statistic == Statistic::MedianCi95;
+    let mut marl = crate::marl_eval::MarlEval::default();
     let mut order: Vec<(String, String)> = Vec::new();
     for j in jobs {
         let key = (j.algorithm.clone(), j.setting.clone());
@@ -669,7 +667,10 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
             let Ok(r) = serde_json::from_str::<RunResult>(&text) else {
                 continue;
             };
-            let eval = read_eval(&j.dir);
+            // read once: the curve, the message accuracy and marl_eval.json's run
+            let eval_text = fs::read_to_string(j.dir.join("eval.csv")).unwrap_or_default();
+            let eval = eval_curve(&eval_text);
+            crate::marl_eval::add_run(&mut marl, setting, alg, j.seed, &eval_text);
             let grid: Vec<f64> = eval.iter().map(|p| p.0).collect();
             let (train_curve, train_return) = fs::read_to_string(j.dir.join("episodes.csv"))
                 .map_or((Vec::new(), None), |t| train_returns(&t, &grid));
@@ -678,7 +679,7 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
                 seed: j.seed,
                 final_return: r.final_return,
                 optimal: r.final_success_rate >= 0.5,
-                message_accuracy: read_final_message_accuracy(&j.dir),
+                message_accuracy: final_message_accuracy(&eval_text),
                 train_return,
                 train_message_exact: tail_mean(&mc),
             });
@@ -750,7 +751,7 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
     )?;
     fs::write(
         out.join("marl_eval.json"),
-        serde_json::to_string_pretty(&crate::marl_eval::from_jobs(jobs))?,
+        serde_json::to_string_pretty(&marl)?,
     )?;
     let plots = out.join("plots");
     fs::create_dir_all(&plots)?;

@@ -14,9 +14,7 @@
 //! gives `marl-eval`'s per-step means unchanged; and `absolute_metrics` is the last evaluation,
 //! not the best policy re-evaluated on ten times the episodes.
 
-use crate::experiment::Job;
 use serde::ser::{Serialize, SerializeMap, Serializer};
-use std::fs;
 
 /// A JSON object written in insertion order.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -95,21 +93,16 @@ pub fn run_from_eval_csv(text: &str) -> Option<Run> {
     Some(run)
 }
 
-/// Every job's evaluations (jobs without an `eval.csv` row are left out).
-pub fn from_jobs(jobs: &[Job]) -> MarlEval {
-    let mut out = MarlEval::default();
-    for j in jobs {
-        let Ok(text) = fs::read_to_string(j.dir.join("eval.csv")) else {
-            continue;
-        };
-        let Some(run) = run_from_eval_csv(&text) else {
-            continue;
-        };
-        let (env, task) = j.setting.split_once('/').unwrap_or((&j.setting, "default"));
-        *out.entry(env)
-            .entry(task)
-            .entry(&j.algorithm)
-            .entry(&format!("run_{}", j.seed)) = run;
-    }
-    out
+/// Adds one run (its setting `ENV/PRESET`, algorithm, seed and `eval.csv` text) under
+/// `env → task → algorithm → run_SEED`; a run without evaluations is left out. `summarise`
+/// calls it for the finished runs it puts in `summary.json`, so both files hold the same runs.
+pub fn add_run(out: &mut MarlEval, setting: &str, algorithm: &str, seed: u64, eval_csv: &str) {
+    let Some(run) = run_from_eval_csv(eval_csv) else {
+        return;
+    };
+    let (env, task) = setting.split_once('/').unwrap_or((setting, "default"));
+    *out.entry(env)
+        .entry(task)
+        .entry(algorithm)
+        .entry(&format!("run_{seed}")) = run;
 }

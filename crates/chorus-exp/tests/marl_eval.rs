@@ -1,7 +1,6 @@
 //! `marl_eval.json` follows marl-eval's raw-data layout, in the key order marl-eval relies on.
 
-use chorus_exp::experiment::Job;
-use chorus_exp::marl_eval::{from_jobs, run_from_eval_csv};
+use chorus_exp::marl_eval::{add_run, run_from_eval_csv, MarlEval};
 
 fn eval_csv(rows: usize, lang: bool) -> String {
     let mut s = String::from(if lang {
@@ -52,32 +51,22 @@ fn a_run_lists_its_evaluations_in_order_then_the_last_as_absolute() {
 }
 
 #[test]
-fn jobs_nest_by_env_task_algorithm_and_seed() {
-    let d = std::env::temp_dir().join(format!("chorus-marl-eval-{}", std::process::id()));
-    let mut jobs = Vec::new();
+fn runs_nest_by_env_task_algorithm_and_seed() {
+    let mut m = MarlEval::default();
     for alg in ["qmix", "qmix+jim"] {
         for seed in [3, 4] {
-            let dir = d.join(format!("{alg}-{seed}"));
-            std::fs::create_dir_all(&dir).unwrap();
-            std::fs::write(dir.join("eval.csv"), eval_csv(2, false)).unwrap();
-            jobs.push(Job {
-                algorithm: alg.into(),
-                setting: "climbing_grid/2a-c50".into(),
+            add_run(
+                &mut m,
+                "climbing_grid/2a-c50",
+                alg,
                 seed,
-                dir,
-                sets: Vec::new(),
-            });
+                &eval_csv(2, false),
+            );
         }
     }
-    // a job whose run never wrote an evaluation is left out
-    jobs.push(Job {
-        algorithm: "qmix".into(),
-        setting: "climbing_grid/2a-c50".into(),
-        seed: 5,
-        dir: d.join("missing"),
-        sets: Vec::new(),
-    });
-    let v = serde_json::to_value(from_jobs(&jobs)).unwrap();
+    // a run that never wrote an evaluation is left out
+    add_run(&mut m, "climbing_grid/2a-c50", "qmix", 5, "");
+    let v = serde_json::to_value(&m).unwrap();
     let task = &v["climbing_grid"]["2a-c50"];
     assert_eq!(task.as_object().unwrap().len(), 2);
     for alg in ["qmix", "qmix+jim"] {
@@ -86,5 +75,4 @@ fn jobs_nest_by_env_task_algorithm_and_seed() {
         assert_eq!(names, ["run_3", "run_4"]);
         assert_eq!(task[alg]["run_4"]["step_1"]["step_count"], 2000);
     }
-    std::fs::remove_dir_all(&d).ok();
 }
