@@ -290,7 +290,7 @@ fn fd_mismatches(
 /// the communication encoders reading the encoded broadcast, CLIP and captioning) has the
 /// gradient of its central finite differences (within 3e-3 + 5% relative), on a tiny model,
 /// for three entries of every tensor; the same for Emergent-Continuous, whose messages couple
-/// the agents' graphs. A gradient off by 30% fails the same comparison.
+/// the agents' graphs. For each, a gradient off by 30% fails the same comparison.
 #[test]
 fn whole_update_gradients_match_finite_differences() {
     for comm in [Comm::Language, Comm::EmergentContinuous] {
@@ -306,15 +306,13 @@ fn whole_update_gradients_match_finite_differences() {
             bad.len(),
             &bad[..bad.len().min(6)]
         );
-        if comm == Comm::Language {
-            let wrong: Vec<f32> = grad.iter().map(|g| g * 1.3).collect();
-            let (_, bad) = fd_mismatches(&mut tr, &wrong);
-            assert!(
-                bad.len() > checked / 10,
-                "a wrong gradient passed: {}",
-                bad.len()
-            );
-        }
+        let wrong: Vec<f32> = grad.iter().map(|g| g * 1.3).collect();
+        let (_, bad) = fd_mismatches(&mut tr, &wrong);
+        assert!(
+            bad.len() > checked / 10,
+            "{comm:?}: a wrong gradient passed: {}",
+            bad.len()
+        );
     }
 }
 
