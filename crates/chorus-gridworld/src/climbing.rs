@@ -11,7 +11,8 @@
 //!
 //! `R = max(R+ − c+·Σ_i (x_i − x+_i)², R− − c−·Σ_i (x_i − x−_i)²)`
 //!
-//! with `c+ = 30, 40, 50` (2 agents, the thesis' three difficulty levels), `c+ = 0.9` (4 agents)
+//! with `c+ = 30, 40, 50` (2 agents, the three difficulty levels of the authors' script; the thesis
+//! gives no value), `c+ = 0.9` (4 agents)
 //! and `c− = 0.08`. The issue asks for the code's form, so that is what [`ClimbingGrid`] computes
 //! (in `f64`, as numpy does, cast to `f32` at the end).
 //!
@@ -91,9 +92,9 @@ impl Default for ClimbingGridConfig {
     }
 }
 
-/// Preset names: the thesis' three 2-agent difficulty levels (named by `c+`), harder levels
-/// for the Fig. 4.5 sweep (in the code's form `c+` = 50 … 90 share 9 positive cells, 100 … 199
-/// have 5 and 200 has 1), and the 4-agent game.
+/// Preset names: the three 2-agent difficulty levels of Fig. 4.5 (named by `c+`, the authors'), harder levels
+/// for the Fig. 4.5 sweep (in the code's form `c+` = 50 … 95 share 9 positive cells, 96 … 191
+/// have 5 and from 192 on 1 is left), and the 4-agent game.
 pub const CLIMBING_PRESETS: &[&str] = &[
     "2a-c30", "2a-c40", "2a-c50", "2a-c70", "2a-c90", "2a-c100", "2a-c150", "2a-c200", "4a-c0.9",
 ];

@@ -13,8 +13,10 @@
 //!   `Walled_World` (coordinated placement, seed-code §1.3) or the clamp of `PushWorld` (box
 //!   pushing, seed-code §1.4).
 //!
-//! All state is `f64` and every expression keeps numpy's evaluation order, so trajectories agree
-//! with `mpe2`'s float64 to rounding; observations are cast to `f32` by the scenarios.
+//! All state is `f64` and every expression keeps numpy's evaluation order, so trajectories follow
+//! `mpe2`'s float64 ones (`tests/peer_mpe2.rs`: positions and velocities within 1e-9,
+//! observations and rewards within 1e-5, relative above 1); observations are cast to `f32`
+//! by the scenarios.
 //! Contacts are evaluated for entity pairs `a < b` in entity order, so each entity accumulates
 //! its contact forces in ascending order of the other entity's index, as in the Python loop.
 //! Stepping allocates nothing: the force buffers are sized when the world is built.

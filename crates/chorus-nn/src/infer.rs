@@ -3,7 +3,7 @@
 //! Acting happens at every environment step, so [`GruAgent::step`] works on caller-owned
 //! buffers ([`ActBuffers`], sized once for the largest batch) and reads the weights straight from
 //! [`Params`]. It computes what the tape records for the same layers (same fast activations;
-//! GEMMs equal to rounding), which `tests/infer.rs` checks.
+//! other GEMM kernels), which `tests/infer.rs` checks within 1e-4·(1 + |y|).
 //!
 //! Batches of up to [`SMALL_BATCH`] rows use the dot-product GEMM path of [`sgemm`], which packs
 //! nothing. Larger batches pack the four weight matrices into [`ActBuffers`] (per call and core,

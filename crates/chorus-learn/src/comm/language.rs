@@ -316,7 +316,8 @@ impl LanguageModel {
     /// (gradients of repeated sentences add up there). A rollout's broadcasts repeat often and
     /// are mostly far shorter than the longest, so this records a fraction of the padded
     /// batch's work and memory ([`LanguageModel::encode_ids_padded`] is the same function,
-    /// unrolled over the whole padded batch; they agree within float rounding, tested).
+    /// unrolled over the whole padded batch; they agree within 1e-5 on values and 1e-4·(1 + |g|) on gradients in
+    /// `tests/language.rs`).
     pub fn encode_ids(
         &self,
         t: &mut Tape,

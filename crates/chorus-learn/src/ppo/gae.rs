@@ -1,4 +1,4 @@
-//! Generalised advantage estimation (Schulman et al. 2016; thesis §2.5.2, eq. 2.21–2.22).
+//! Generalised advantage estimation (Schulman et al. 2016; thesis §2.5.2, named with eq. 2.52).
 //!
 //! The MAPPO code treats every `done` as terminal, so an episode cut by the step limit
 //! bootstraps nothing. We bootstrap a truncated step from the value of the episode's final

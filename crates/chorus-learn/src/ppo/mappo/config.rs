@@ -57,8 +57,9 @@ pub struct MappoConfig {
     /// Context dimension C of the communication policy (16; 2 for Emergent-Continuous,
     /// Table B.1).
     pub context_dim: usize,
-    /// Dynamic loss weights `w_k = 1/|L_k|` (eq. 5.7) over the actor, value, CLIP and
-    /// captioning losses (false; the language experiments set it, as the authors' script).
+    /// Dynamic loss weights `w_k = 1/|L_{k−1}|` (eq. 5.7; see `dynamic_weights_current`) over
+    /// the actor, value, CLIP and captioning losses (false; the language experiments set it,
+    /// as the authors' script).
     pub dynamic_weights: bool,
     /// Use the current minibatch's loss values for the weights (the code) instead of the
     /// previous minibatch's `L_{k−1}` (eq. 5.7, the default).

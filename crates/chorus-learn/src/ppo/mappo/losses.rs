@@ -164,7 +164,7 @@ pub fn value_loss(tp: &mut Tape, v: Var, old_v: &[f32], ret: &[f32], clip: f32, 
 }
 
 /// PPO's clipped surrogate `mean(min(ρ A, clip(ρ, 1 ± ε) A))` with `ρ = exp(logp − old)`
-/// (eq. 2.23); returns it and `ρ`.
+/// (eq. 2.51); returns it and `ρ`.
 pub fn clipped_surrogate(
     tp: &mut Tape,
     logp: Var,

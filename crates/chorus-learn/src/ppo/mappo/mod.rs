@@ -7,7 +7,7 @@
 //!
 //! One update = `epochs` passes over the rollout, each split into `minibatches` groups of whole
 //! environments (full `T`-step sequences, BPTT from the hidden state stored at the rollout's
-//! start). Per agent and minibatch (eq. 2.23 and the MAPPO code):
+//! start). Per agent and minibatch (eq. 2.51–2.52 and the MAPPO code):
 //!
 //! - `ρ = exp(log π(a|τ) − log π_old(a|τ))`, `L_actor = −mean(min(ρ Â, clip(ρ, 1 ± ε) Â))`;
 //! - `L_value = mean(max(huber(V − R̂), huber(V_old + clip(V − V_old, ±ε) − R̂)))` on returns

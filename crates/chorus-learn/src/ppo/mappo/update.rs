@@ -1,5 +1,5 @@
 //! One update (thesis §3.4.3): GAE over the rollout, then `epochs` × `minibatches` passes of
-//! whole environment sequences, each agent's PPO terms (eq. 2.23) summed into the total loss
+//! whole environment sequences, each agent's PPO terms (eq. 2.51–2.52) summed into the total loss
 //! of eq. 5.6 with the language losses.
 
 use chorus_nn::layers::{LnGru, LnMlp};
@@ -146,7 +146,7 @@ pub(super) fn encode_agent(
 }
 
 /// Records agent `i`'s policy and value heads on its encodings (and on the received message
-/// `msg`, when it has a communication encoder) and its PPO terms (eq. 2.23); normalises its
+/// `msg`, when it has a communication encoder) and its PPO terms (eq. 2.51–2.52); normalises its
 /// returns with `vn` first when `value_norm`.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn agent_terms(
