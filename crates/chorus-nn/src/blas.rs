@@ -1765,4 +1765,53 @@ mod tests {
             }
         }
     }
+
+    /// The bias gradients of a layer split over two cores (`tape/linalg.rs`) add each half's
+    /// columns with [`add_colsum_cols`]: every split must give the whole matrix's floats, bit
+    /// for bit, each column summed in row order; a pairwise sum (another order) must not.
+    #[test]
+    fn column_sums_do_not_depend_on_the_column_split() {
+        let (rows, n) = (37, 23);
+        let mut s = 0x9e37_79b9_u32;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            (s as f32 / u32::MAX as f32) * 2.0 - 1.0
+        };
+        let g: Vec<f32> = (0..rows * n).map(|_| next() * 1e3).collect();
+        let init: Vec<f32> = (0..n).map(|_| next()).collect();
+        let mut whole = init.clone();
+        add_colsum(&g, &mut whole);
+        let in_order: Vec<f32> = (0..n)
+            .map(|j| (0..rows).fold(init[j], |acc, i| acc + g[i * n + j]))
+            .collect();
+        assert_eq!(
+            whole.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+            in_order.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+        );
+        for mid in 0..=n {
+            let mut split = init.clone();
+            let (a, b) = split.split_at_mut(mid);
+            add_colsum_cols(&g, n, 0, a);
+            add_colsum_cols(&g, n, mid, b);
+            for (j, (x, y)) in split.iter().zip(&whole).enumerate() {
+                assert_eq!(x.to_bits(), y.to_bits(), "split at {mid}, column {j}");
+            }
+        }
+        // the comparison sees another summation order
+        let pairwise: Vec<f32> = (0..n)
+            .map(|j| {
+                let col: Vec<f32> = (0..rows).map(|i| g[i * n + j]).collect();
+                let half = rows / 2;
+                let lo: f32 = col[..half].iter().sum();
+                let hi: f32 = col[half..].iter().sum();
+                init[j] + (lo + hi)
+            })
+            .collect();
+        assert!(pairwise
+            .iter()
+            .zip(&whole)
+            .any(|(x, y)| x.to_bits() != y.to_bits()));
+    }
 }
