@@ -19,7 +19,8 @@
 //! environment steps have been collected (Table B.1: ×0.01 for 50 000 steps).
 //!
 //! With two cores and separate networks, a minibatch records half of the agents on a second
-//! tape on the other core, with the same floats as one tape (`split`).
+//! tape on the other core, with the same floats as one tape (`split`; Emergent-Discrete and
+//! language losses on the language dataset keep the one-tape path).
 //!
 //! The communication variants (`algo.comm`, thesis Table 5.1) add each agent's communication
 //! policy and message encoder and the shared language learner ([`crate::comm::language`]).

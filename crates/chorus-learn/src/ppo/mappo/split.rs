@@ -6,7 +6,6 @@
 use chorus_nn::{Params, Tape, Var};
 use chorus_rng::Rng;
 
-use super::super::value_norm::ValueNorm;
 use super::losses::{language_losses, mean_of, scaled_sum, total_of, weighted_total};
 use super::nets::Nets;
 use super::update::{
@@ -15,6 +14,7 @@ use super::update::{
 use super::{Comm, Mappo, MappoStats, Rollout};
 use crate::comm::language::broadcast_batch;
 use crate::error::LearnError;
+use crate::ppo::value_norm::ValueNorm;
 
 /// The second core's tape, scratch and gradient store ([`Mappo::minibatch_by_agents`]).
 pub(super) struct Side {

@@ -7,13 +7,13 @@ use chorus_nn::optim::{clip_grad_norm, clip_grad_norm_multi, Optimizer};
 use chorus_nn::{Act, Params, Tape, Var};
 use chorus_rng::Rng;
 
-use super::super::gae::{gae, GaeInput};
-use super::super::value_norm::ValueNorm;
 use super::losses::{clipped_surrogate, language_losses, mean_of, value_loss, weighted_total};
 use super::nets::{CommNets, Nets};
 use super::{Comm, Mappo, MappoConfig, MappoLayout, MappoStats, Rollout};
 use crate::comm::language::broadcast_batch;
 use crate::error::LearnError;
+use crate::ppo::gae::{gae, GaeInput};
+use crate::ppo::value_norm::ValueNorm;
 
 /// What every agent's part of a minibatch reads: the rollout, the minibatch's environments and
 /// their joint observations `[T·b, N, stride]`.
