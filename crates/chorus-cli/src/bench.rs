@@ -20,6 +20,10 @@ use std::time::Instant;
 /// Total environment steps timed by default.
 const DEFAULT_ENV_STEPS: usize = 2_000_000;
 
+/// Most environment copies `env bench` builds (each is a whole environment; far above any
+/// machine's useful batch, low enough that the step counts cannot overflow).
+const MAX_BATCH: usize = 1 << 20;
+
 /// Bytes of pre-generated actions at most (the ring is shorter when a batch is large).
 const RING_BYTES: usize = 8 << 20;
 
@@ -128,6 +132,9 @@ pub fn bench(
 ) -> Result<()> {
     if batch == 0 {
         bail!("--batch must be at least 1");
+    }
+    if batch > MAX_BATCH {
+        bail!("--batch {batch}: at most {MAX_BATCH} environment copies");
     }
     if threads == 0 {
         bail!("--threads must be at least 1");

@@ -339,7 +339,7 @@ pub fn rollout(
     ];
     let text = trajectory_json(&fields, &steps)?;
     std::fs::write(out, text).with_context(|| format!("cannot write '{}'", out.display()))?;
-    eprintln!(
+    err_out!(
         "{}: {n} steps, return {ret}, written to {}",
         spec.name,
         out.display()

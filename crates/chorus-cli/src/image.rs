@@ -130,7 +130,7 @@ pub fn render(
         Format::Png => write_png(&framed(&ep, team, ret, flag, captions), out)?,
         Format::Gif => write_gif(&frames, out, delay_ms)?,
     }
-    eprintln!(
+    err_out!(
         "{}: {} step(s) drawn to {}",
         ep.env.spec().name,
         ep.t,

@@ -193,6 +193,22 @@ pub struct ExperimentArgs {
     pub summary_only: bool,
 }
 
+/// Standard error that drops what it cannot write: tracing-subscriber reports a failed write
+/// with `eprintln!`, which panics when stderr is closed (`chorus train … 2>&1 | head -1`); a
+/// training run must finish and write its results whether or not anyone reads its log.
+struct LossyStderr;
+
+impl std::io::Write for LossyStderr {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let _ = std::io::stderr().write_all(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        let _ = std::io::stderr().flush();
+        Ok(())
+    }
+}
+
 /// Sets up logging to stderr.
 pub fn init_logging(quiet: bool) {
     let level = if quiet {
@@ -201,7 +217,7 @@ pub fn init_logging(quiet: bool) {
         tracing::Level::INFO
     };
     let _ = tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
+        .with_writer(|| LossyStderr)
         .with_max_level(level)
         .with_target(false)
         .try_init();
@@ -250,6 +266,13 @@ pub fn train(a: &TrainArgs) -> Result<()> {
 pub fn eval(a: &EvalArgs) -> Result<()> {
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
+    }
+    if a.episodes > chorus_exp::config::MAX_EVAL_EPISODES {
+        bail!(
+            "--episodes {}: at most {}",
+            a.episodes,
+            chorus_exp::config::MAX_EVAL_EPISODES
+        );
     }
     let (info, mut trainer) = run::load_trainer(&a.dir)?;
     let success = info

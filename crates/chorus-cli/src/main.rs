@@ -15,6 +15,15 @@ macro_rules! out {
     }};
 }
 
+/// `eprintln!` that ignores a closed or failing stderr (`chorus … 2>&1 | head` must not panic
+/// once the reader has gone; the message has nowhere to go).
+macro_rules! err_out {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($t)*);
+    }};
+}
+
 mod bench;
 mod episode;
 mod image;
@@ -34,7 +43,7 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Environments: list, replay, render and benchmark them.
+    /// Environments: list, roll out, render and benchmark them.
     #[command(subcommand)]
     Env(EnvCommand),
     /// The newcomer's first run: renders a Predator-Prey episode (thesis §5.5.1) as a GIF with
@@ -274,7 +283,7 @@ fn run(cli: Cli) -> Result<()> {
 fn main() {
     let cli = Cli::parse();
     if let Err(e) = run(cli) {
-        eprintln!("error: {}", one_line(&e));
+        err_out!("error: {}", one_line(&e));
         std::process::exit(1);
     }
 }

@@ -903,6 +903,13 @@ fn zero_shot_teams_mix_runs() {
             std::fs::copy(from.join(f), to.join(f)).unwrap();
         }
     };
+    // the same labels, but a different task or different networks: not teamable
+    let (f, e3) = (d.join("f"), d.join("e3"));
+    train(&f, &["env.config.n_agents=3"]);
+    train(
+        &e3,
+        &["algo.comm=emergent-continuous", "mappo.context_dim=4"],
+    );
     let a2 = d.join("a2");
     copy(&a, &a2);
     copy(&e1, &e2);
@@ -970,6 +977,9 @@ fn zero_shot_teams_mix_runs() {
         (vec![&a], "AAA", "one letter per agent"),
         (vec![&a], "AB", "different runs"),
         (vec![&a, &c], "AB", "one variant"),
+        (vec![&a, &f], "AB", "different environment configurations"),
+        (vec![&f, &a], "AB", "different environment configurations"),
+        (vec![&e1, &e3], "AB", "networks of different sizes"),
     ] {
         let mut v = vec!["team".to_string()];
         v.extend(runs.iter().map(|r| p(r)));
@@ -1050,6 +1060,90 @@ fn summary_only_without_runs_names_the_folder() {
         e.contains("missing") && e.contains("no experiment output"),
         "{e}"
     );
+}
+
+/// A run folder whose files were changed by hand is judged before anything trains: a finished
+/// run is not retrained, a `run.json` with an invalid config is rejected naming the key (it used
+/// to loop forever on `run.eval_every = 0`), a CSV cut below what the checkpoint recorded is an
+/// error (it used to be padded with NUL bytes), and a closed stderr does not stop a run from
+/// writing its results (it used to panic in the logger).
+#[test]
+fn edited_run_folders_are_errors_and_a_closed_stderr_is_harmless() {
+    let d = scratch("edited");
+    let cfg = repo_config("climbing_matrix_run.toml");
+    let run = d.join("r");
+    let r = run.to_str().unwrap();
+    ok(&[
+        "train",
+        &cfg,
+        "--out",
+        r,
+        "--quiet",
+        "--set",
+        "run.frames=300",
+    ]);
+    let e = fails(&["train", "--resume", r]);
+    assert!(e.contains("is complete") && e.contains("run.frames"), "{e}");
+    // a longer budget continues it
+    let info = read(&run.join("run.json"));
+    let longer = info.replacen("\"frames\": 300", "\"frames\": 600", 1);
+    assert_ne!(info, longer, "run.json has no `\"frames\": 300`");
+    std::fs::write(run.join("run.json"), &longer).unwrap();
+    ok(&["train", "--resume", r, "--quiet"]);
+    let zero = longer
+        .replacen("\"frames\": 600", "\"frames\": 900", 1)
+        .replace(
+            &format!("\"eval_every\": {}", eval_every(&longer)),
+            "\"eval_every\": 0",
+        );
+    std::fs::write(run.join("run.json"), &zero).unwrap();
+    let e = fails(&["train", "--resume", r]);
+    assert!(
+        e.contains("run.eval_every") && e.contains("run.json"),
+        "{e}"
+    );
+    std::fs::write(
+        run.join("run.json"),
+        longer.replacen("\"frames\": 600", "\"frames\": 900", 1),
+    )
+    .unwrap();
+    let csv = read(&run.join("episodes.csv"));
+    std::fs::write(run.join("episodes.csv"), &csv[..csv.len() / 2]).unwrap();
+    let e = fails(&["train", "--resume", r]);
+    assert!(e.contains("episodes.csv") && e.contains("cut"), "{e}");
+    // stderr closed from the start: the run still finishes and writes result.json
+    let quiet_less = d.join("q");
+    let o = Command::new(env!("CARGO_BIN_EXE_chorus"))
+        .args(["train", &cfg, "--out", quiet_less.to_str().unwrap()])
+        .args(["--set", "run.frames=300"])
+        .stderr(closed_pipe())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "exit {:?}", o.status);
+    assert!(quiet_less.join("result.json").is_file());
+}
+
+/// The `run.eval_every` value written in a run.json.
+fn eval_every(run_json: &str) -> String {
+    let at = run_json
+        .find("\"eval_every\": ")
+        .expect("eval_every in run.json")
+        + 14;
+    run_json[at..]
+        .chars()
+        .take_while(|c| c.is_ascii_digit())
+        .collect()
+}
+
+/// The write end of a pipe whose read end is already closed (writes fail with EPIPE).
+fn closed_pipe() -> Stdio {
+    let mut child = Command::new("true")
+        .stdin(Stdio::piped())
+        .spawn()
+        .expect("spawning true");
+    let w = child.stdin.take().unwrap();
+    child.wait().unwrap();
+    Stdio::from(w)
 }
 
 /// `--jobs 0` and `--seeds 0` are errors before anything runs (`--jobs 0` used to start the whole

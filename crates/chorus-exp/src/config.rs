@@ -258,6 +258,30 @@ fn set_path(root: &mut toml::Table, path: &str, value: toml::Value) -> Result<()
     Ok(())
 }
 
+/// Most greedy episodes per evaluation (`run.eval_episodes`, `chorus eval --episodes`): far
+/// above any use, low enough that the per-episode buffers can always be allocated.
+pub const MAX_EVAL_EPISODES: usize = 1 << 20;
+
+/// The dotted key of the first non-finite float in `t` (TOML allows `nan` and `inf`; JSON,
+/// which the environments read their overrides from, cannot hold them).
+fn check_finite(t: &toml::Table, prefix: &str) -> Result<(), String> {
+    fn walk(v: &toml::Value, key: &str) -> Result<(), String> {
+        match v {
+            toml::Value::Float(f) if !f.is_finite() => Err(key.to_string()),
+            toml::Value::Table(t) => t
+                .iter()
+                .try_for_each(|(k, v)| walk(v, &format!("{key}.{k}"))),
+            toml::Value::Array(a) => a
+                .iter()
+                .enumerate()
+                .try_for_each(|(i, v)| walk(v, &format!("{key}[{i}]"))),
+            _ => Ok(()),
+        }
+    }
+    t.iter()
+        .try_for_each(|(k, v)| walk(v, &format!("{prefix}.{k}")))
+}
+
 /// Parses one `key.path=value` override; the value is TOML (`7e-4`, `true`, `"x"`, `[1, 2]`)
 /// or, failing that, a bare string (`qmix`).
 pub fn parse_set(s: &str) -> Result<(String, toml::Value), ConfigError> {
@@ -270,6 +294,21 @@ pub fn parse_set(s: &str) -> Result<(String, toml::Value), ConfigError> {
     }
     let value = match format!("v = {v}").parse::<toml::Table>() {
         Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(v.into())),
+        // A number TOML cannot hold (an integer past i64, a float past f64) would otherwise
+        // become a string and be reported as a wrong type.
+        Err(_)
+            if v.trim_start_matches(['+', '-'])
+                .starts_with(|c: char| c.is_ascii_digit())
+                && v.parse::<f64>().is_ok() =>
+        {
+            return Err(ConfigError::Invalid {
+                origin: format!("--set {k}"),
+                msg: format!(
+                    "`{v}` is out of range (integers up to {}, finite floats)",
+                    i64::MAX
+                ),
+            })
+        }
         Err(_) => toml::Value::String(v.into()),
     };
     Ok((k.to_string(), value))
@@ -300,6 +339,9 @@ impl Config {
     pub fn parse(text: &str, origin: &str, sets: &[String]) -> Result<Config, ConfigError> {
         let located = |e: toml::de::Error| {
             let mut msg = e.message().trim().to_string();
+            if msg.is_empty() {
+                msg = "malformed TOML (a line ending in a bare carriage return?)".into();
+            }
             if let Some(span) = e.span() {
                 let before = &text[..span.start.min(text.len())];
                 let line = before.matches('\n').count() + 1;
@@ -311,6 +353,14 @@ impl Config {
                 msg,
             }
         };
+        if let Ok(t) = text.parse::<toml::Table>() {
+            if t.contains_key("experiment") {
+                return Err(ConfigError::Invalid {
+                    origin: origin.into(),
+                    msg: "an experiment file (it has [experiment]), not a run config: run it with `chorus experiment`".into(),
+                });
+            }
+        }
         // Deserialise the text itself first: its errors carry the line of the offending key,
         // and an error is blamed on the file before any --set is applied.
         let direct: Config = toml::from_str(text).map_err(located)?;
@@ -353,7 +403,16 @@ impl Config {
         if self.run.eval_episodes == 0 {
             return Err(bad("run.eval_episodes", "must be at least 1"));
         }
-        self.success_rule().map_err(|m| bad("run.success", &m))?;
+        if self.run.eval_episodes > MAX_EVAL_EPISODES {
+            return Err(bad(
+                "run.eval_episodes",
+                &format!("= {}: at most {MAX_EVAL_EPISODES}", self.run.eval_episodes),
+            ));
+        }
+        if let Some(t) = &self.env.config {
+            check_finite(t, "env.config").map_err(|k| bad(&k, "must be a finite number"))?;
+        }
+        self.success_rule_keyed().map_err(|(key, m)| bad(key, &m))?;
         self.value
             .validate("value")
             .map_err(|e| ConfigError::Invalid {
@@ -374,6 +433,14 @@ impl Config {
             return Err(bad(
                 "algo.intrinsic_mode",
                 "`llec` and `eec` are ablations of `algo.intrinsic = \"e2s-noveld\"`",
+            ));
+        }
+        if self.algo.name == LearnerName::Qmix
+            && !(1..=chorus_learn::MAX_WIDTH).contains(&self.qmix.embed)
+        {
+            return Err(bad(
+                "qmix.embed",
+                &format!("must be between 1 and {}", chorus_learn::MAX_WIDTH),
             ));
         }
         if !(self.algo.beta >= 0.0 && self.algo.beta.is_finite()) {
@@ -459,7 +526,15 @@ impl Config {
 
     /// The success rule for this task.
     pub fn success_rule(&self) -> Result<Success, String> {
+        self.success_rule_keyed().map_err(|(_, m)| m)
+    }
+
+    /// [`Config::success_rule`], with the key the error comes from: `auto` reads the reward
+    /// bounds of the matrix games from the environment, so a bad `env.preset` or `env.config`
+    /// shows up here and must be blamed on `env`, not on `run.success`.
+    fn success_rule_keyed(&self) -> Result<Success, (&'static str, String)> {
         let s = self.run.success.as_str();
+        let rule = |m: String| ("run.success", m);
         Ok(match s {
             "none" => Success::Never,
             "positive_return" => Success::PositiveReturn,
@@ -473,7 +548,7 @@ impl Config {
                         self.env.preset.as_deref(),
                         overrides.as_ref(),
                     )
-                    .map_err(|e| e.to_string())?;
+                    .map_err(|e| ("env.preset` or `env.config", format!("is wrong: {e}")))?;
                     Success::RewardAtLeast(b.hi)
                 }
                 "predator_prey" | "box_pushing" => Success::Terminated,
@@ -481,15 +556,18 @@ impl Config {
                 _ => Success::Never,
             },
             other => match other.strip_prefix("reward_at_least:") {
-                Some(x) => Success::RewardAtLeast(
-                    x.trim()
-                        .parse()
-                        .map_err(|_| format!("`{other}`: the threshold is not a number"))?,
-                ),
+                Some(x) => match x.trim().parse::<f32>() {
+                    Ok(v) if v.is_finite() => Success::RewardAtLeast(v),
+                    _ => {
+                        return Err(rule(format!(
+                            "`{other}`: the threshold is not a finite number"
+                        )))
+                    }
+                },
                 None => {
-                    return Err(format!(
+                    return Err(rule(format!(
                         "unknown rule `{other}` (auto, positive_return, terminated, reward_at_least:X, none)"
-                    ))
+                    )))
                 }
             },
         })

@@ -196,11 +196,41 @@ pub fn load(path: &Path) -> Result<ExperimentFile> {
 /// [`load`], following `algorithms_from`; `seen` holds the files above `path` in the chain.
 fn load_chain(path: &Path, seen: &mut Vec<PathBuf>) -> Result<ExperimentFile> {
     let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut f: ExperimentFile = toml::from_str(&text)
-        .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message().trim()))?;
+    if let Ok(t) = text.parse::<toml::Table>() {
+        if !t.contains_key("experiment") && (t.contains_key("env") || t.contains_key("algo")) {
+            bail!(
+                "{} is a run config (it has [env] or [algo], no [experiment]): train it with `chorus train {}`",
+                path.display(),
+                path.display()
+            );
+        }
+    }
+    let mut f: ExperimentFile = toml::from_str(&text).map_err(|e| {
+        let mut msg = e.message().trim().to_string();
+        if let Some(span) = e.span() {
+            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+            let content = text.lines().nth(line - 1).unwrap_or("").trim();
+            msg = format!("line {line} (`{content}`): {msg}");
+        }
+        anyhow::anyhow!("{}: {msg}", path.display())
+    })?;
     for (i, a) in f.algorithm.iter().enumerate() {
         if f.algorithm[..i].iter().any(|b| b.name == a.name) {
             bail!("{}: algorithm `{}` defined twice", path.display(), a.name);
+        }
+        // the name becomes a folder of the run tree
+        let ok = !a.name.is_empty()
+            && a.name != "."
+            && a.name != ".."
+            && a.name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "+-_.".contains(c));
+        if !ok {
+            bail!(
+                "{}: algorithm name `{}`: use letters, digits and `+ - _ .` (it names a folder)",
+                path.display(),
+                a.name
+            );
         }
     }
     if let Some(from) = &f.experiment.algorithms_from {
@@ -257,6 +287,41 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
         Some(s) => s.clone(),
         None => f.experiment.settings.clone(),
     };
+    if settings.is_empty() {
+        bail!(
+            "{}: no settings to run (`experiment.settings` is empty)",
+            path.display()
+        );
+    }
+    for (i, s) in settings.iter().enumerate() {
+        if settings[..i].contains(s) {
+            bail!("setting `{s}` is named twice");
+        }
+    }
+    if let Some(names) = &o.algorithms {
+        for (i, n) in names.iter().enumerate() {
+            if names[..i].contains(n) {
+                bail!("algorithm `{n}` is named twice");
+            }
+        }
+    }
+    // a per-setting table under a misspelt setting would silently never apply
+    let keyed = f.setting.keys().map(|s| ("[setting]", s)).chain(
+        f.algorithm
+            .iter()
+            .flat_map(|a| a.per_setting.keys().map(|s| ("per_setting", s))),
+    );
+    for (table, s) in keyed {
+        let exists = s.split_once('/').is_some_and(|(env, preset)| {
+            chorus_zoo::presets(env).is_ok_and(|p| p.contains(&preset))
+        });
+        if !exists {
+            bail!(
+                "{}: {table} `{s}` is not an ENV/PRESET setting (`chorus env list` lists them)",
+                path.display()
+            );
+        }
+    }
     let algos: Vec<&AlgorithmSpec> = match &o.algorithms {
         Some(names) => {
             let mut v = Vec::new();
@@ -279,7 +344,18 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
     };
     let seeds = o.seeds.unwrap_or(f.experiment.seeds);
     if seeds == 0 {
-        bail!("--seeds must be at least 1");
+        match o.seeds {
+            Some(_) => bail!("--seeds must be at least 1"),
+            None => bail!("{}: `experiment.seeds` must be at least 1", path.display()),
+        }
+    }
+    // seeds go into TOML, whose integers are i64
+    if o.first_seed.saturating_add(seeds as u64) > i64::MAX as u64 {
+        bail!(
+            "--first-seed {} with {seeds} seeds: seeds must stay below {}",
+            o.first_seed,
+            i64::MAX
+        );
     }
     let mut jobs = Vec::new();
     let mut envs_checked = std::collections::HashSet::new();

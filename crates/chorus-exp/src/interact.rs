@@ -77,7 +77,7 @@ pub fn interact(dir: &Path, o: &InteractOptions) -> Result<InteractReport> {
     let comm = t.learner.comm();
     if !comm.token_messages() {
         bail!(
-            "{}: `{}` agents hear no word messages (use a language, oracle or no-comm+… run with a channel)",
+            "{}: `{}` agents hear no word messages (use a language, oracle, oracle+no-language or emergent-discrete run: agents with a word channel)",
             dir.display(),
             info.algorithm
         );

@@ -191,6 +191,13 @@ impl Csv {
                     .write(true)
                     .open(path)
                     .with_context(|| format!("opening {}", path.display()))?;
+                let have = f.metadata()?.len();
+                if have < len {
+                    bail!(
+                        "{} holds {have} bytes where the checkpoint recorded {len}: the file was cut after the checkpoint, so the run cannot be continued exactly",
+                        path.display()
+                    );
+                }
                 f.set_len(len)?;
                 let mut f = f;
                 use std::io::Seek;
@@ -227,7 +234,11 @@ pub fn read_info(dir: &Path) -> Result<RunInfo> {
             dir.display()
         )
     })?;
-    serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
+    let info: RunInfo =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+    // a hand-edited run.json gets the checks `chorus train` gives a config file
+    info.config.validate(&format!("{} (config)", p.display()))?;
+    Ok(info)
 }
 
 /// Restores the trainer of a run folder from its checkpoint (for `eval`/`render`).
@@ -235,7 +246,9 @@ pub fn load_trainer(dir: &Path) -> Result<(RunInfo, AnyTrainer)> {
     let info = read_info(dir)?;
     let mut trainer = crate::trainer::build(&info.config)?;
     let ck = read_checkpoint(dir)?;
-    trainer.restore(ck.trainer)?;
+    trainer
+        .restore(ck.trainer)
+        .with_context(|| format!("{}", dir.join("checkpoint.bin").display()))?;
     Ok((info, trainer))
 }
 
@@ -326,7 +339,9 @@ pub fn train(
     let on_policy = matches!(trainer, AnyTrainer::On(_));
     let (mut episodes_csv, mut eval_csv, mut meta) = if from_checkpoint {
         let ck = read_checkpoint(dir)?;
-        trainer.restore(ck.trainer)?;
+        trainer
+            .restore(ck.trainer)
+            .with_context(|| format!("{}", dir.join("checkpoint.bin").display()))?;
         let m = ck.meta;
         (
             Csv::open(
@@ -378,6 +393,21 @@ pub fn train(
     } else {
         indicatif::ProgressBar::hidden()
     };
+    let mut last_eval = (f64::NAN, 0.0, 0.0, f64::NAN);
+    if from_checkpoint && trainer.frames() >= total {
+        if dir.join("result.json").is_file() {
+            bar.finish_and_clear();
+            bail!(
+                "{} is complete ({} of {total} frames): `chorus eval {}` evaluates it; to train it longer, raise `run.frames` in its run.json",
+                dir.display(),
+                trainer.frames(),
+                dir.display()
+            );
+        }
+        // killed between the final checkpoint and result.json: the final evaluation is the
+        // last row of eval.csv
+        last_eval = last_eval_row(&dir.join("eval.csv"))?;
+    }
     let start_frames = trainer.frames();
     let started = Instant::now();
     let mut recent: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
@@ -394,7 +424,6 @@ pub fn train(
     } else {
         None
     };
-    let mut last_eval = (f64::NAN, 0.0, 0.0, f64::NAN);
     let mut done: Vec<EpisodeStats> = Vec::new();
     let mut shown = 20;
     let checkpoint = |trainer: &AnyTrainer,
@@ -429,8 +458,14 @@ pub fn train(
             Ok(()) => {}
             Err(e @ LearnError::NonFinite { .. }) => {
                 bar.finish_and_clear();
+                if dir.join("checkpoint.bin").exists() {
+                    bail!(
+                        "{e}; the last good checkpoint is kept in {} (resume with `chorus train --resume`)",
+                        dir.display()
+                    );
+                }
                 bail!(
-                    "{e}; the last good checkpoint is kept in {} (resume with `chorus train --resume`)",
+                    "{e}, before the first checkpoint of {}: change the settings (a smaller learning rate or intrinsic weight, a larger optimiser epsilon) and start again",
                     dir.display()
                 );
             }
@@ -530,6 +565,23 @@ pub fn train(
         write_json(&dir.join("result.json"), &result)?;
     }
     Ok(result)
+}
+
+/// `(mean, std, success rate, message accuracy)` of the last row of an `eval.csv`.
+fn last_eval_row(path: &Path) -> Result<(f64, f64, f64, f64)> {
+    let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let row = text
+        .lines()
+        .skip(1)
+        .filter(|l| !l.trim().is_empty())
+        .last()
+        .with_context(|| format!("{} has no evaluation", path.display()))?;
+    let v: Vec<f64> = row
+        .split(',')
+        .map(|x| x.trim().parse().unwrap_or(f64::NAN))
+        .collect();
+    let at = |i: usize| v.get(i).copied().unwrap_or(f64::NAN);
+    Ok((at(1), at(2), at(3), at(4)))
 }
 
 /// The header of `updates.csv` for `n` agents: [`UPDATES_HEADER`] with one

@@ -75,8 +75,12 @@ pub fn team_eval(runs: &[PathBuf], o: &TeamOptions) -> Result<TeamReport> {
     if o.teams == 0 || o.episodes == 0 {
         bail!("--teams and --episodes must be at least 1");
     }
+    let most = crate::config::MAX_EVAL_EPISODES;
+    if o.teams > most || o.episodes > most {
+        bail!("--teams and --episodes are at most {most} each");
+    }
     let mut infos: Vec<RunInfo> = Vec::new();
-    let mut members = Vec::new();
+    let mut members: Vec<Box<chorus_learn::onpolicy::OnPolicyTrainer>> = Vec::new();
     for dir in runs {
         let (info, t) = load_trainer(dir).with_context(|| format!("loading {}", dir.display()))?;
         let AnyTrainer::On(t) = t else {
@@ -96,6 +100,34 @@ pub fn team_eval(runs: &[PathBuf], o: &TeamOptions) -> Result<TeamReport> {
                     runs[0].display(),
                     first.algorithm,
                     first.setting
+                );
+            }
+        }
+        if let (Some(first), Some(m0)) = (infos.first(), members.first()) {
+            // same labels can hide different tasks or networks (an `env.config` or a size
+            // changed by --set); their agents cannot share an episode
+            if info.config.env != first.config.env {
+                bail!(
+                    "{} and {} train on different environment configurations ({:?} / {:?}): a team plays one task",
+                    dir.display(),
+                    runs[0].display(),
+                    info.config.env,
+                    first.config.env
+                );
+            }
+            let shapes = |p: &chorus_nn::Params| {
+                p.infos()
+                    .iter()
+                    .map(|i| (i.name.clone(), i.shape.clone()))
+                    .collect::<Vec<_>>()
+            };
+            if shapes(&t.learner.params) != shapes(&m0.learner.params)
+                || info.config.mappo.context_dim != first.config.mappo.context_dim
+            {
+                bail!(
+                    "{} and {} have networks of different sizes (`mappo.hidden`, `mappo.context_dim`, `language.*`): their agents cannot be mixed",
+                    dir.display(),
+                    runs[0].display()
                 );
             }
         }

@@ -11,6 +11,10 @@ use chorus_rng::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{invalid, LearnError};
+
+/// Largest episode replay a run may ask for (it is allocated at start): far above the
+/// thesis' stores (a few hundred MiB at most), below what would only fail later.
+pub const MAX_REPLAY_BYTES: u64 = 64 << 30;
 use crate::intrinsic::jim::{IntrinsicAlgo, IntrinsicMode, IntrinsicSet};
 use crate::intrinsic::{NoveltyConfig, NoveltyLoss, NoveltyState};
 use crate::replay::{Batch, EpisodeBuf, EpisodeLayout, EpisodeReplay, Sample, Sampling};
@@ -179,6 +183,25 @@ impl OffPolicyTrainer {
         } else {
             Sampling::Uniform
         };
+        // the store is allocated whole: a buffer too large for any machine is a config error,
+        // not an allocation failure later
+        match EpisodeReplay::bytes_for(&layout, v.buffer_size) {
+            Some(b) if b <= MAX_REPLAY_BYTES => {}
+            b => {
+                return Err(invalid(
+                    "value.buffer_size",
+                    format!(
+                        "{} episodes of this task need {} of replay memory (at most {} GiB)",
+                        v.buffer_size,
+                        b.map_or("more than 2^64 bytes".to_string(), |b| format!(
+                            "{:.1} GiB",
+                            b as f64 / (1u64 << 30) as f64
+                        )),
+                        MAX_REPLAY_BYTES >> 30
+                    ),
+                ))
+            }
+        }
         let replay = EpisodeReplay::new(layout.clone(), v.buffer_size, sampling);
         let eps_frames = if v.eps_frames == 0 {
             (setup.frames as f64 * 0.8).round() as u64

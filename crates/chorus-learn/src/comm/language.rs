@@ -100,6 +100,17 @@ impl LanguageConfig {
                 return Err(format!("language.{name} = 0: must be at least 1"));
             }
         }
+        for (name, v, most) in [
+            ("embed_dim", self.embed_dim, crate::MAX_WIDTH),
+            ("hidden", self.hidden, crate::MAX_WIDTH),
+            ("batch_size", self.batch_size, 1 << 20),
+            ("dataset_per_rollout", self.dataset_per_rollout, 1 << 20),
+            ("dataset_size", self.dataset_size, 1 << 22),
+        ] {
+            if v > most {
+                return Err(format!("language.{name} = {v}: at most {most}"));
+            }
+        }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return Err(format!("language.lr = {}: must be > 0", self.lr));
         }

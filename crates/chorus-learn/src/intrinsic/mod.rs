@@ -90,11 +90,13 @@ impl NoveltyConfig {
     /// Checks ranges; `prefix` is the table name.
     pub fn validate(&self, prefix: &str) -> Result<(), LearnError> {
         let key = |k: &str| format!("{prefix}.{k}");
-        if self.embed == 0 {
-            return Err(invalid(&key("embed"), "must be at least 1"));
-        }
-        if self.hidden == 0 {
-            return Err(invalid(&key("hidden"), "must be at least 1"));
+        for (k, v) in [("embed", self.embed), ("hidden", self.hidden)] {
+            if v == 0 || v > crate::MAX_WIDTH {
+                return Err(invalid(
+                    &key(k),
+                    format!("must be between 1 and {}", crate::MAX_WIDTH),
+                ));
+            }
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) {
             return Err(invalid(&key("lr"), "must be positive"));

@@ -159,6 +159,22 @@ pub struct Batch {
 }
 
 impl EpisodeReplay {
+    /// Bytes an [`EpisodeReplay::new`] of `capacity` episodes allocates (`None` past `u64`).
+    pub fn bytes_for(layout: &EpisodeLayout, capacity: usize) -> Option<u64> {
+        let (t, n, o) = (
+            layout.max_len as u64,
+            layout.n_agents as u64,
+            layout.obs_per_step() as u64,
+        );
+        let per_episode = (t + 1)
+            .checked_mul(o)?
+            .checked_mul(4)?
+            .checked_add(t.checked_mul(n)?.checked_mul(8 + 4 + 4)?)?
+            .checked_add(t.checked_mul(4)?)?
+            .checked_add(8 + 32)?; // lens, and the sum tree's two f64 per leaf (up to 2×)
+        per_episode.checked_mul(capacity as u64)
+    }
+
     /// An empty store of `capacity` episodes.
     pub fn new(layout: EpisodeLayout, capacity: usize, sampling: Sampling) -> EpisodeReplay {
         let (t, n, o) = (layout.max_len, layout.n_agents, layout.obs_per_step());

@@ -164,8 +164,11 @@ impl ValueConfig {
     /// Checks ranges; `prefix` is the table name used in error messages.
     pub fn validate(&self, prefix: &str) -> Result<(), LearnError> {
         let key = |k: &str| format!("{prefix}.{k}");
-        if self.hidden == 0 {
-            return Err(invalid(&key("hidden"), "must be at least 1"));
+        if self.hidden == 0 || self.hidden > crate::MAX_WIDTH {
+            return Err(invalid(
+                &key("hidden"),
+                format!("must be between 1 and {}", crate::MAX_WIDTH),
+            ));
         }
         if !(0.0..=1.0).contains(&self.gamma) {
             return Err(invalid(&key("gamma"), "must be in [0, 1]"));
@@ -300,8 +303,11 @@ impl QLearner {
                 "agents with different observation or action sizes cannot share a network",
             ));
         }
-        if mixing == Mixing::Qmix && qmix.embed == 0 {
-            return Err(invalid("qmix.embed", "must be at least 1"));
+        if mixing == Mixing::Qmix && (qmix.embed == 0 || qmix.embed > crate::MAX_WIDTH) {
+            return Err(invalid(
+                "qmix.embed",
+                format!("must be between 1 and {}", crate::MAX_WIDTH),
+            ));
         }
         let mut params = Params::new();
         let n_nets = if cfg.shared_params { 1 } else { n };

@@ -103,6 +103,13 @@ impl Default for MappoConfig {
     }
 }
 
+/// Most environment copies of a rollout (the thesis runs 250).
+pub const MAX_ENVS: usize = 1 << 16;
+
+/// Most environment steps one rollout stores, over all copies (the thesis: 250 × 100 = 25 000);
+/// the rollout buffers and the update's activations grow with it.
+pub const MAX_ROLLOUT_STEPS: usize = 1 << 22;
+
 impl MappoConfig {
     /// Rejects settings the learner cannot run with, naming the key.
     pub fn validate(&self) -> Result<(), LearnError> {
@@ -119,6 +126,28 @@ impl MappoConfig {
         pos("epochs", self.epochs)?;
         pos("minibatches", self.minibatches)?;
         pos("context_dim", self.context_dim)?;
+        for (k, v, most) in [
+            ("hidden", self.hidden, crate::MAX_WIDTH),
+            ("context_dim", self.context_dim, crate::MAX_WIDTH),
+            ("n_envs", self.n_envs, MAX_ENVS),
+            ("rollout_len", self.rollout_len, MAX_ROLLOUT_STEPS),
+        ] {
+            if v > most {
+                return Err(invalid(
+                    &format!("mappo.{k}"),
+                    format!("{v}: at most {most}"),
+                ));
+            }
+        }
+        if self.n_envs * self.rollout_len > MAX_ROLLOUT_STEPS {
+            return Err(invalid(
+                "mappo.n_envs",
+                format!(
+                    "{} environments × {} steps (`mappo.rollout_len`) per rollout: at most {MAX_ROLLOUT_STEPS} environment steps",
+                    self.n_envs, self.rollout_len
+                ),
+            ));
+        }
         if !(self.eps_smooth.is_finite() && self.eps_smooth > 0.0) {
             return Err(invalid("mappo.eps_smooth", "must be a positive number"));
         }
@@ -153,7 +182,10 @@ impl MappoConfig {
             }
         };
         nonneg("lr", self.lr)?;
-        nonneg("adam_eps", self.adam_eps)?;
+        if !(self.adam_eps.is_finite() && self.adam_eps > 0.0) {
+            // Adam divides by √v + ε: at ε = 0 a parameter with no gradient yet gives 0/0
+            return Err(invalid("mappo.adam_eps", "must be a positive number"));
+        }
         nonneg("clip", self.clip)?;
         nonneg("entropy_coef", self.entropy_coef)?;
         nonneg("huber_delta", self.huber_delta)?;
