@@ -380,6 +380,13 @@ pub fn experiment(a: &ExperimentArgs) -> Result<()> {
         let path = experiment::locate(&a.name)?;
         let f = experiment::load(&path)?;
         let (_, jobs) = experiment::plan(&path, &f, &opts)?;
+        if experiment::check_existing(&jobs, &a.budget)? == 0 {
+            bail!(
+                "{}: none of the {} planned runs has finished (check --budget, --settings, --algorithms, --seeds); summary.md is left as it was",
+                out.display(),
+                jobs.len()
+            );
+        }
         experiment::summarise(&f, &a.budget, &jobs, &out)?
     } else {
         experiment::run_experiment(&a.name, &opts)?

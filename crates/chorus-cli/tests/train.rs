@@ -473,6 +473,29 @@ name = "qmix+jim"
     assert!(e.contains("2a-c999"), "{e}");
     let e = fails(&["experiment", "no-such-experiment"]);
     assert!(e.contains("no-such-experiment"), "{e}");
+    // the folder's runs are of 800 frames: another budget neither keeps nor summarises them
+    let o = out.to_str().unwrap();
+    let sets = ["--set", "run.frames=1200"];
+    for only in [&[][..], &["--summary-only"][..]] {
+        let mut v = vec!["experiment", exp.to_str().unwrap(), "--out", o];
+        v.extend_from_slice(&sets);
+        v.extend_from_slice(only);
+        let e = fails(&v);
+        assert!(e.contains("trained for 800 frames"), "{e}");
+    }
+    // a selection none of whose runs exists leaves summary.md alone
+    let summary = read(&out.join("summary.md"));
+    let e = fails(&[
+        "experiment",
+        exp.to_str().unwrap(),
+        "--out",
+        o,
+        "--summary-only",
+        "--first-seed",
+        "7",
+    ]);
+    assert!(e.contains("none of the 8 planned runs"), "{e}");
+    assert_eq!(read(&out.join("summary.md")), summary);
 }
 
 #[test]

@@ -150,6 +150,31 @@ pub struct Job {
     pub dir: PathBuf,
     /// `--set` arguments.
     pub sets: Vec<String>,
+    /// The resolved `run.frames` (to tell a folder of another budget).
+    pub frames: u64,
+}
+
+/// Refuses an output folder whose runs were trained at another budget than `jobs` plan: they
+/// would be kept (finished) or resumed (unfinished) under the wrong label. Returns how many of
+/// `jobs` have finished (`result.json`).
+pub fn check_existing(jobs: &[Job], budget: &str) -> Result<usize> {
+    let mut finished = 0;
+    for j in jobs {
+        if !j.dir.join("run.json").is_file() {
+            continue;
+        }
+        let info = crate::run::read_info(&j.dir)?;
+        if info.config.run.frames != j.frames {
+            bail!(
+                "{} was trained for {} frames, the `{budget}` budget plans {}: give the --budget (and --set) it ran with, or another --out",
+                j.dir.display(),
+                info.config.run.frames,
+                j.frames
+            );
+        }
+        finished += j.dir.join("result.json").is_file() as usize;
+    }
+    Ok(finished)
 }
 
 /// Finds `configs/NAME.toml` (or takes a path).
@@ -422,6 +447,7 @@ pub fn plan(path: &Path, f: &ExperimentFile, o: &ExperimentOptions) -> Result<(P
                     seed,
                     dir,
                     sets,
+                    frames: cfg.run.frames,
                 });
             }
         }
@@ -437,6 +463,7 @@ pub fn run_experiment(name: &str, o: &ExperimentOptions) -> Result<Summary> {
     let path = locate(name)?;
     let f = load(&path)?;
     let (base, jobs) = plan(&path, &f, o)?;
+    check_existing(&jobs, &o.budget)?;
     fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
     let exe = std::env::current_exe().context("locating the chorus binary")?;
     let jobs_n = if f.experiment.exclusive { 1 } else { o.jobs };
@@ -741,6 +768,7 @@ pub fn summarise(f: &ExperimentFile, budget: &str, jobs: &[Job], out: &Path) -> 
                 continue;
             };
             let Ok(r) = serde_json::from_str::<RunResult>(&text) else {
+                tracing::warn!(run = %j.dir.display(), "result.json unreadable: run left out of the summary");
                 continue;
             };
             // read once: the curve, the message accuracy and marl_eval.json's run
