@@ -473,6 +473,8 @@ name = "qmix+jim"
     assert!(e.contains("2a-c999"), "{e}");
     let e = fails(&["experiment", "no-such-experiment"]);
     assert!(e.contains("no-such-experiment"), "{e}");
+    let e = fails(&["experiment", d.to_str().unwrap()]);
+    assert!(e.contains("is a folder"), "{e}");
     // the folder's runs are of 800 frames: another budget neither keeps nor summarises them
     let o = out.to_str().unwrap();
     let sets = ["--set", "run.frames=1200"];

@@ -183,6 +183,13 @@ pub fn locate(name: &str) -> Result<PathBuf> {
     if p.extension().is_some_and(|e| e == "toml") && p.is_file() {
         return Ok(p.to_path_buf());
     }
+    // a path, not a name: nothing to look for under configs/
+    if p.is_absolute() || name.contains(std::path::MAIN_SEPARATOR) || name.contains('/') {
+        if p.is_dir() {
+            bail!("{name} is a folder: give an experiment file (`configs/NAME.toml`) or a name");
+        }
+        bail!("no experiment file {name}");
+    }
     let mut tried = Vec::new();
     for base in ["configs", "../configs", "../../configs"] {
         let c = Path::new(base).join(format!("{name}.toml"));

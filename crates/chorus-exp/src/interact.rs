@@ -133,6 +133,12 @@ pub fn interact(dir: &Path, o: &InteractOptions) -> Result<InteractReport> {
     silent[0] = chorus_gridworld::oracle::token::EOS;
     let e = o.episodes;
     // agents side by side on the middle row, every prey dead
+    if n > ww {
+        bail!(
+            "{}: {n} agents do not fit side by side on the {ww}-cell middle row the interaction experiment places them on",
+            dir.display()
+        );
+    }
     let agents: Vec<[usize; 2]> = (0..n)
         .map(|i| [hh / 2, (ww / 2 + i).saturating_sub(n / 2).min(ww - 1)])
         .collect();

@@ -143,7 +143,12 @@ pub fn setting_of(cfg: &Config) -> Result<String> {
 pub fn make_env(cfg: &Config) -> Result<Box<dyn Env>> {
     let overrides = cfg.env_overrides();
     chorus_zoo::make_with(&cfg.env.name, cfg.env.preset.as_deref(), overrides.as_ref())
-        .with_context(|| format!("building environment `{}` from `[env]` (env.name, env.preset, env.config)", cfg.env.name))
+        .with_context(|| {
+            format!(
+                "building environment `{}` from `[env]` (env.name, env.preset, env.config)",
+                cfg.env.name
+            )
+        })
 }
 
 /// Seed of evaluation episode `k` of evaluation number `index` (independent of training).
