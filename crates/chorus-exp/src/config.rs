@@ -282,6 +282,22 @@ fn check_finite(t: &toml::Table, prefix: &str) -> Result<(), String> {
         .try_for_each(|(k, v)| walk(v, &format!("{prefix}.{k}")))
 }
 
+/// A TOML error of `text` as one line: the message, led by the line number and that line's
+/// text when the error has a position (run configs and experiment files report it alike).
+pub fn toml_error_at(text: &str, e: &toml::de::Error) -> String {
+    let mut msg = e.message().trim().to_string();
+    if msg.is_empty() {
+        msg = "malformed TOML (a line ending in a bare carriage return?)".into();
+    }
+    if let Some(span) = e.span() {
+        let before = &text[..span.start.min(text.len())];
+        let line = before.matches('\n').count() + 1;
+        let content = text.lines().nth(line - 1).unwrap_or("").trim();
+        msg = format!("line {line} (`{content}`): {msg}");
+    }
+    msg
+}
+
 /// Parses one `key.path=value` override; the value is TOML (`7e-4`, `true`, `"x"`, `[1, 2]`)
 /// or, failing that, a bare string (`qmix`).
 pub fn parse_set(s: &str) -> Result<(String, toml::Value), ConfigError> {
@@ -337,29 +353,16 @@ impl Config {
 
     /// Parses TOML `text` (from `origin`, for messages) with `sets` applied.
     pub fn parse(text: &str, origin: &str, sets: &[String]) -> Result<Config, ConfigError> {
-        let located = |e: toml::de::Error| {
-            let mut msg = e.message().trim().to_string();
-            if msg.is_empty() {
-                msg = "malformed TOML (a line ending in a bare carriage return?)".into();
-            }
-            if let Some(span) = e.span() {
-                let before = &text[..span.start.min(text.len())];
-                let line = before.matches('\n').count() + 1;
-                let content = text.lines().nth(line - 1).unwrap_or("").trim();
-                msg = format!("line {line} (`{content}`): {msg}");
-            }
-            ConfigError::Invalid {
-                origin: origin.into(),
-                msg,
-            }
+        let located = |e: toml::de::Error| ConfigError::Invalid {
+            origin: origin.into(),
+            msg: toml_error_at(text, &e),
         };
-        if let Ok(t) = text.parse::<toml::Table>() {
-            if t.contains_key("experiment") {
-                return Err(ConfigError::Invalid {
-                    origin: origin.into(),
-                    msg: "an experiment file (it has [experiment]), not a run config: run it with `chorus experiment`".into(),
-                });
-            }
+        let mut merged: toml::Table = text.parse().map_err(located)?;
+        if merged.contains_key("experiment") {
+            return Err(ConfigError::Invalid {
+                origin: origin.into(),
+                msg: "an experiment file (it has [experiment]), not a run config: run it with `chorus experiment`".into(),
+            });
         }
         // Deserialise the text itself first: its errors carry the line of the offending key,
         // and an error is blamed on the file before any --set is applied.
@@ -368,7 +371,6 @@ impl Config {
             direct.validate(origin)?;
             return Ok(direct);
         }
-        let mut merged: toml::Table = text.parse().map_err(located)?;
         let mut cfg = direct;
         let mut keys = Vec::with_capacity(sets.len());
         for s in sets {
@@ -435,13 +437,11 @@ impl Config {
                 "`llec` and `eec` are ablations of `algo.intrinsic = \"e2s-noveld\"`",
             ));
         }
-        if self.algo.name == LearnerName::Qmix
-            && !(1..=chorus_learn::MAX_WIDTH).contains(&self.qmix.embed)
-        {
-            return Err(bad(
-                "qmix.embed",
-                &format!("must be between 1 and {}", chorus_learn::MAX_WIDTH),
-            ));
+        if self.algo.name == LearnerName::Qmix {
+            self.qmix.validate().map_err(|e| ConfigError::Invalid {
+                origin: origin.into(),
+                msg: e.to_string(),
+            })?;
         }
         if !(self.algo.beta >= 0.0 && self.algo.beta.is_finite()) {
             return Err(bad("algo.beta", "must be a non-negative number"));

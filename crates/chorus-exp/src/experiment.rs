@@ -184,7 +184,7 @@ pub fn locate(name: &str) -> Result<PathBuf> {
         return Ok(p.to_path_buf());
     }
     // a path, not a name: nothing to look for under configs/
-    if p.is_absolute() || name.contains(std::path::MAIN_SEPARATOR) || name.contains('/') {
+    if p.is_absolute() || name.contains(['/', std::path::MAIN_SEPARATOR]) {
         if p.is_dir() {
             bail!("{name} is a folder: give an experiment file (`configs/NAME.toml`) or a name");
         }
@@ -228,24 +228,25 @@ pub fn load(path: &Path) -> Result<ExperimentFile> {
 /// [`load`], following `algorithms_from`; `seen` holds the files above `path` in the chain.
 fn load_chain(path: &Path, seen: &mut Vec<PathBuf>) -> Result<ExperimentFile> {
     let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    if let Ok(t) = text.parse::<toml::Table>() {
-        if !t.contains_key("experiment") && (t.contains_key("env") || t.contains_key("algo")) {
-            bail!(
-                "{} is a run config (it has [env] or [algo], no [experiment]): train it with `chorus train {}`",
-                path.display(),
-                path.display()
-            );
-        }
+    let located = |e: toml::de::Error| {
+        anyhow::anyhow!(
+            "{}: {}",
+            path.display(),
+            crate::config::toml_error_at(&text, &e)
+        )
+    };
+    let table: toml::Table = text.parse().map_err(located)?;
+    if !table.contains_key("experiment")
+        && (table.contains_key("env") || table.contains_key("algo"))
+    {
+        bail!(
+            "{} is a run config (it has [env] or [algo], no [experiment]): train it with `chorus train {}`",
+            path.display(),
+            path.display()
+        );
     }
-    let mut f: ExperimentFile = toml::from_str(&text).map_err(|e| {
-        let mut msg = e.message().trim().to_string();
-        if let Some(span) = e.span() {
-            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
-            let content = text.lines().nth(line - 1).unwrap_or("").trim();
-            msg = format!("line {line} (`{content}`): {msg}");
-        }
-        anyhow::anyhow!("{}: {msg}", path.display())
-    })?;
+    // deserialised from the text, not the table, so that schema errors keep their line
+    let mut f: ExperimentFile = toml::from_str(&text).map_err(located)?;
     for (i, a) in f.algorithm.iter().enumerate() {
         if f.algorithm[..i].iter().any(|b| b.name == a.name) {
             bail!("{}: algorithm `{}` defined twice", path.display(), a.name);

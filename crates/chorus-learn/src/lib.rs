@@ -17,10 +17,10 @@ pub mod schedule;
 pub mod value;
 
 pub use error::LearnError;
+pub use offpolicy::{EpisodeStats, OffPolicySetup, OffPolicyTrainer, TrainerState};
 
 /// Widest layer a config may ask for (`value.hidden`, `qmix.embed`, the intrinsic modules'
 /// `embed` and `hidden`, `mappo.hidden`, `mappo.context_dim`, `language.embed_dim` and
 /// `language.hidden`): 64× the thesis' widest (256), narrow enough that a weight matrix and its
 /// optimiser state still fit a machine's memory.
 pub const MAX_WIDTH: usize = 16_384;
-pub use offpolicy::{EpisodeStats, OffPolicySetup, OffPolicyTrainer, TrainerState};

@@ -11,15 +11,15 @@ use chorus_rng::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{invalid, LearnError};
-
-/// Largest episode replay a run may ask for (it is allocated at start): far above the
-/// thesis' stores (a few hundred MiB at most), below what would only fail later.
-pub const MAX_REPLAY_BYTES: u64 = 64 << 30;
 use crate::intrinsic::jim::{IntrinsicAlgo, IntrinsicMode, IntrinsicSet};
 use crate::intrinsic::{NoveltyConfig, NoveltyLoss, NoveltyState};
 use crate::replay::{Batch, EpisodeBuf, EpisodeLayout, EpisodeReplay, Sample, Sampling};
 use crate::schedule::LinearSchedule;
 use crate::value::{Mixing, QLearner, QLearnerState, QmixConfig, UpdateStats, ValueConfig};
+
+/// Largest episode replay a run may ask for (it is allocated at start): far above the
+/// thesis' stores (a few hundred MiB at most), below what would only fail later.
+pub const MAX_REPLAY_BYTES: u64 = 64 << 30;
 
 /// Largest ratio of intrinsic to learner update flops at which the two updates run side by
 /// side on a second core (climbing JIM: 1.7; placement JIM: 18, left to split its own GEMMs).

@@ -159,7 +159,8 @@ pub struct Batch {
 }
 
 impl EpisodeReplay {
-    /// Bytes an [`EpisodeReplay::new`] of `capacity` episodes allocates (`None` past `u64`).
+    /// Bytes an [`EpisodeReplay::new`] of `capacity` episodes allocates, at most (`None` past
+    /// `u64`).
     pub fn bytes_for(layout: &EpisodeLayout, capacity: usize) -> Option<u64> {
         let (t, n, o) = (
             layout.max_len as u64,
@@ -171,7 +172,8 @@ impl EpisodeReplay {
             .checked_mul(4)?
             .checked_add(t.checked_mul(n)?.checked_mul(8 + 4 + 4)?)?
             .checked_add(t.checked_mul(4)?)?
-            .checked_add(8 + 32)?; // lens, and the sum tree's two f64 per leaf (up to 2×)
+            // lens; the sum tree's two f64 arrays of 2·leaves, leaves ≤ 2·capacity
+            .checked_add(8 + 64)?;
         per_episode.checked_mul(capacity as u64)
     }
 

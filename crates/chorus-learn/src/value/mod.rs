@@ -229,6 +229,19 @@ impl Default for QmixConfig {
     }
 }
 
+impl QmixConfig {
+    /// Checks the embedding size (run configs at load time, the learner when it is built).
+    pub fn validate(&self) -> Result<(), LearnError> {
+        if self.embed == 0 || self.embed > crate::MAX_WIDTH {
+            return Err(invalid(
+                "qmix.embed",
+                format!("must be between 1 and {}", crate::MAX_WIDTH),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// What one update measured.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct UpdateStats {
@@ -303,11 +316,8 @@ impl QLearner {
                 "agents with different observation or action sizes cannot share a network",
             ));
         }
-        if mixing == Mixing::Qmix && (qmix.embed == 0 || qmix.embed > crate::MAX_WIDTH) {
-            return Err(invalid(
-                "qmix.embed",
-                format!("must be between 1 and {}", crate::MAX_WIDTH),
-            ));
+        if mixing == Mixing::Qmix {
+            qmix.validate()?;
         }
         let mut params = Params::new();
         let n_nets = if cfg.shared_params { 1 } else { n };
