@@ -260,6 +260,17 @@ fn env_without_step_limit_and_bad_settings_are_errors() {
     s.intrinsic_mode = IntrinsicMode::Llec;
     let e = OffPolicyTrainer::new(env, &s).err().unwrap().to_string();
     assert!(e.contains("algo.intrinsic_mode"), "{e}");
+    // the replay is allocated whole: a store past MAX_REPLAY_BYTES is refused before allocating
+    for (buffer_size, says) in [
+        (1usize << 40, " GiB of replay memory"),
+        (usize::MAX, "2^64"),
+    ] {
+        let env = chorus_zoo::make("climbing_grid", Some("2a-c30")).unwrap();
+        let mut s = setup(Mixing::Qmix, 100, 1);
+        s.value.buffer_size = buffer_size;
+        let e = OffPolicyTrainer::new(env, &s).err().unwrap().to_string();
+        assert!(e.contains("value.buffer_size") && e.contains(says), "{e}");
+    }
 }
 
 /// `episode_copies = N` is the authors' buffer (seed-code §6): each episode fills N slots, so

@@ -160,7 +160,8 @@ pub struct Batch {
 
 impl EpisodeReplay {
     /// Bytes an [`EpisodeReplay::new`] of `capacity` episodes allocates, at most (`None` past
-    /// `u64`).
+    /// `u64`): exact but for the sum tree, counted at its largest (at most 64 bytes per episode
+    /// over; uniform sampling has no tree).
     pub fn bytes_for(layout: &EpisodeLayout, capacity: usize) -> Option<u64> {
         let (t, n, o) = (
             layout.max_len as u64,
@@ -170,10 +171,12 @@ impl EpisodeReplay {
         let per_episode = (t + 1)
             .checked_mul(o)?
             .checked_mul(4)?
-            .checked_add(t.checked_mul(n)?.checked_mul(8 + 4 + 4)?)?
+            // u32 actions, f32 extrinsic and intrinsic rewards
+            .checked_add(t.checked_mul(n)?.checked_mul(4 + 4 + 4)?)?
+            // f32 terminal flags
             .checked_add(t.checked_mul(4)?)?
-            // lens; the sum tree's two f64 arrays of 2·leaves, leaves ≤ 2·capacity
-            .checked_add(8 + 64)?;
+            // the u32 length; the sum tree's two f64 arrays of 2·leaves, leaves < 2·capacity
+            .checked_add(4 + 64)?;
         per_episode.checked_mul(capacity as u64)
     }
 
@@ -372,5 +375,47 @@ impl EpisodeReplay {
                 batch.mask[j] = if step < len { 1.0 } else { 0.0 };
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The size check before allocation relies on `bytes_for` bounding what `new` allocates.
+    #[test]
+    fn bytes_for_bounds_the_allocated_store() {
+        let layout = EpisodeLayout {
+            n_agents: 3,
+            obs_dims: vec![3, 5, 2],
+            n_actions: vec![4, 4, 2],
+            max_len: 7,
+        };
+        for cap in [1usize, 5, 1000, 1025] {
+            let r = EpisodeReplay::new(
+                layout.clone(),
+                cap,
+                Sampling::Prioritised {
+                    alpha: 0.6,
+                    nu: 0.9,
+                    eps: 1e-6,
+                },
+            );
+            let bytes = |n: usize, size: usize| (n * size) as u64;
+            let tree = r.tree.as_ref().unwrap().allocated_bytes();
+            let allocated = bytes(r.obs.capacity(), 4)
+                + bytes(r.actions.capacity(), 4)
+                + bytes(r.r_ext.capacity(), 4)
+                + bytes(r.r_int.capacity(), 4)
+                + bytes(r.terminal.capacity(), 4)
+                + bytes(r.lens.capacity(), 4)
+                + tree;
+            let bound = EpisodeReplay::bytes_for(&layout, cap).unwrap();
+            assert!(
+                allocated <= bound && bound <= allocated + 32 * cap as u64,
+                "capacity {cap}: allocated {allocated}, bound {bound}"
+            );
+        }
+        assert_eq!(EpisodeReplay::bytes_for(&layout, usize::MAX), None);
     }
 }

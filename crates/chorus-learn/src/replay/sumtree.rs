@@ -23,6 +23,12 @@ impl SumTree {
         }
     }
 
+    /// Bytes held by the two arrays (the replay's size bound counts them).
+    #[cfg(test)]
+    pub(crate) fn allocated_bytes(&self) -> u64 {
+        8 * (self.sum.capacity() + self.min.capacity()) as u64
+    }
+
     /// Sets slot `i` to `value` (already raised to α).
     pub fn set(&mut self, i: usize, value: f64) {
         let mut k = i + self.leaves;
