@@ -457,6 +457,12 @@ impl OnPolicyTrainer {
             }
             self.roll.actions[k..k + e * n].copy_from_slice(&self.actions);
             self.roll.logp[k..k + e * n].copy_from_slice(&self.logp);
+            let mlp = self.learner.message_logp();
+            if !mlp.is_empty() {
+                // `mappo.message_pg`: the sampled sentences' log-probabilities
+                self.roll.msg_logp.resize(self.roll.logp.len(), 0.0);
+                self.roll.msg_logp[k..k + e * n].copy_from_slice(mlp);
+            }
             self.roll.values[k..k + e * n].copy_from_slice(&self.values);
             let mut any_trunc = false;
             let (ns, n_stride) = (self.spec.obs_stride, stride);

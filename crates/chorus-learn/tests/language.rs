@@ -242,8 +242,29 @@ fn rollout_word_sampling_matches_the_straight_through_samples() {
         let c = t.input(&ctx_vals, &[B, C]);
         let (_, ids) = m.generate_gumbel(&mut t, &p, c, T, &mut Rng::new(seed));
         let mut r = Rng::new(seed);
-        m.sample_words(&p, &mut gen_tape, &ctx_vals, T, &mut r, &mut sampled);
+        let mut logp = [0.0f32; B];
+        m.sample_words(
+            &p,
+            &mut gen_tape,
+            &ctx_vals,
+            T,
+            &mut r,
+            Some(&mut logp),
+            &mut sampled,
+        );
         assert_eq!(sampled, ids, "seed {seed}");
+        // the sampler's sentence log-probabilities are the update's, `mappo.message_pg`'s
+        // old and new log-probabilities at the same parameters
+        let mut t = Tape::new();
+        let c = t.input(&ctx_vals, &[B, C]);
+        let sp = m.straight_through(&mut t, &p, c, &sampled, T, &mut Rng::new(seed), true);
+        let lp = sp.logp.expect("asked for");
+        for (b, (&a, &u)) in logp.iter().zip(t.value(lp)).enumerate() {
+            assert!(
+                a < 0.0 && (a - u).abs() < 1e-5,
+                "seed {seed} row {b}: {a} vs {u}"
+            );
+        }
         // both consumed the same draws
         assert_eq!(r.f64(), {
             let mut q = Rng::new(seed);
@@ -689,7 +710,8 @@ fn straight_through_rows_and_conditional_gumbel_noise() {
     ];
     let mut t = Tape::new();
     let c = t.param(&p, ctx);
-    let rows = m.straight_through(&mut t, &p, c, &sent, T, &mut rng);
+    let sp = m.straight_through(&mut t, &p, c, &sent, T, &mut rng, false);
+    let rows = sp.tokens;
     assert_eq!(t.shape(rows).dims(), &[T, B, V]);
     let vals = t.value(rows).to_vec();
     for s in 0..T {

@@ -204,9 +204,16 @@ fn every_comm_variant_trains() {
 }
 
 fn tiny(comm: Comm, lang: LanguageConfig) -> OnPolicyTrainer {
+    tiny_with(comm, lang, false, true)
+}
+
+/// [`tiny`] with `message_pg` as given, and with no update before the collected rollout
+/// unless `warm`.
+fn tiny_with(comm: Comm, lang: LanguageConfig, message_pg: bool, warm: bool) -> OnPolicyTrainer {
     // H = 16: with fewer units, a row whose ReLUs are all off makes the next layer norm divide
     // by √ε, and finite differences cross that kink
     let cfg = MappoConfig {
+        message_pg,
         hidden: 16,
         n_hidden: 1,
         n_envs: 2,
@@ -237,7 +244,9 @@ fn tiny(comm: Comm, lang: LanguageConfig) -> OnPolicyTrainer {
     .unwrap();
     // a few updates first, so that the policy is not at its initial symmetric point
     let mut eps = Vec::new();
-    tr.train_rollout(&mut eps).unwrap();
+    if warm {
+        tr.train_rollout(&mut eps).unwrap();
+    }
     tr.collect(&mut eps).unwrap();
     tr
 }
@@ -502,7 +511,20 @@ fn referential_trainer_with(
     k: usize,
     seed: u64,
 ) -> OnPolicyTrainer {
-    let cfg = MappoConfig {
+    referential_trainer_cfg(comm, updates, lang, stop_after, k, seed, |_| {})
+}
+
+/// [`referential_trainer_with`] with the MAPPO settings changed by `set`.
+fn referential_trainer_cfg(
+    comm: Comm,
+    updates: usize,
+    lang: LanguageConfig,
+    stop_after: u64,
+    k: usize,
+    seed: u64,
+    set: impl FnOnce(&mut MappoConfig),
+) -> OnPolicyTrainer {
+    let mut cfg = MappoConfig {
         hidden: 16,
         n_envs: 64,
         rollout_len: 1,
@@ -513,6 +535,7 @@ fn referential_trainer_with(
         eps_steps: 4000,
         ..MappoConfig::default()
     };
+    set(&mut cfg);
     let setup = OnPolicySetup {
         mappo: cfg,
         comm,
@@ -580,6 +603,120 @@ fn emergent_discrete_solves_the_two_target_referential_game() {
     );
     assert!(lang >= 0.9, "language {lang}");
     assert!(none <= 0.6, "no-comm {none}");
+}
+
+/// `mappo.message_pg` (a policy gradient on the sampled words besides the straight-through
+/// gradient): Emergent-Discrete solves the 2-target game on each of seeds 1–3, the last 5 of
+/// 200 rollouts ≥ 0.9 (measured 1.000 each, where the straight-through speaker alone scores
+/// 0.96–0.98, the test above). With any other variant the setting is an error naming it.
+#[test]
+fn message_policy_gradient_solves_the_two_target_game() {
+    let updates = 200;
+    for seed in 1..=3 {
+        let pg = |c: &mut MappoConfig| c.message_pg = true;
+        let tr = referential_trainer_cfg(
+            Comm::EmergentDiscrete,
+            updates,
+            LanguageConfig::default(),
+            0,
+            2,
+            seed,
+            pg,
+        );
+        let (s, _) = last_rollouts_score(tr, updates);
+        eprintln!("emergent-discrete + message_pg, seed {seed}: {s:.3}");
+        assert!(s >= 0.9, "seed {seed}: {s}");
+    }
+    let setup = OnPolicySetup {
+        mappo: MappoConfig {
+            message_pg: true,
+            n_envs: 2,
+            ..MappoConfig::default()
+        },
+        comm: Comm::Language,
+        language: LanguageConfig::default(),
+        frames: 100,
+        seed: 1,
+        language_stop_after: 0,
+        intrinsic: Default::default(),
+    };
+    let err = OnPolicyTrainer::new(|| Ok(Box::new(Referential::with_targets(2))), &setup)
+        .err()
+        .expect("message_pg with Language is refused")
+        .to_string();
+    assert!(err.contains("mappo.message_pg"), "{err}");
+}
+
+/// `mappo.message_pg`'s gradient is that of its terms: a straight-through word row's value is
+/// the sent one-hot, so the loss depends on the speakers' decoder (its GRU and output layer)
+/// only through the sentences' log-probabilities and entropies, and its central finite
+/// differences are the message surrogate's and entropy's gradient alone. Two trainers that
+/// differ only in `message_pg` (same seed and rollout, the same conditional Gumbel draws)
+/// have decoder gradients whose difference matches those finite differences (within 3e-3 +
+/// 5% relative, three entries of each tensor); the difference off by 30% fails; without
+/// `message_pg` the finite differences are 0 (the decoder learns through its listeners only).
+/// (This check found the first version's log-probabilities teacher-forced on the
+/// straight-through rows, which leaked each word's soft-sample derivative into the next
+/// word's log-probability: 0.136 against 0.149 on a decoder output bias.)
+#[test]
+fn message_policy_gradient_matches_finite_differences() {
+    // no update before the rollout: the two learners' parameters must be the same
+    let mut off = tiny_with(Comm::EmergentDiscrete, tiny_lang(), false, false);
+    let mut on = tiny_with(Comm::EmergentDiscrete, tiny_lang(), true, false);
+    assert_eq!(off.learner.params.data, on.learner.params.data);
+    off.probe_loss(4).unwrap();
+    on.probe_loss(4).unwrap();
+    let delta: Vec<f32> = on
+        .learner
+        .params
+        .grad
+        .iter()
+        .zip(&off.learner.params.grad)
+        .map(|(a, b)| a - b)
+        .collect();
+    let decoder: Vec<(usize, usize)> = on
+        .learner
+        .params
+        .infos()
+        .iter()
+        .filter(|i| i.name.contains("decoder.gru") || i.name.contains("decoder.out"))
+        .map(|i| (i.offset, i.len))
+        .collect();
+    assert!(decoder.len() >= 4, "{decoder:?}");
+    let fd = |tr: &mut OnPolicyTrainer, j: usize| {
+        let x = tr.learner.params.data[j];
+        let h = 1e-3 * x.abs().max(1.0);
+        tr.learner.params.data[j] = x + h;
+        let lp = tr.probe_loss(4).unwrap().total_loss;
+        tr.learner.params.data[j] = x - h;
+        let lm = tr.probe_loss(4).unwrap().total_loss;
+        tr.learner.params.data[j] = x;
+        (lp - lm) / (2.0 * h as f64)
+    };
+    let (mut checked, mut bad, mut bad_wrong, mut nonzero) = (0, Vec::new(), 0, 0);
+    for &(o, len) in &decoder {
+        for j in (o..o + len).step_by((len / 3).max(1)).take(3) {
+            let num = fd(&mut on, j);
+            let ana = delta[j] as f64;
+            let tol = |a: f64| 3e-3 + 5e-2 * num.abs().max(a.abs());
+            checked += 1;
+            nonzero += usize::from(num.abs() > 1e-4);
+            if (num - ana).abs() > tol(ana) {
+                bad.push((j, ana, num));
+            }
+            if (num - 1.3 * ana).abs() > tol(1.3 * ana) {
+                bad_wrong += 1;
+            }
+            let without = fd(&mut off, j);
+            assert!(without.abs() < 1e-6, "entry {j}: {without}");
+        }
+    }
+    assert!(bad.is_empty(), "{} of {checked} wrong: {bad:?}", bad.len());
+    assert!(nonzero > checked / 2, "{nonzero} of {checked} non-zero");
+    assert!(
+        bad_wrong > checked / 10,
+        "a wrong gradient passed: {bad_wrong}"
+    );
 }
 
 /// Frozen-K (thesis §5.5.2): once `language_stop_after` frames are done, ε is 0, the

@@ -167,8 +167,22 @@ enum Decode<'r> {
     Free,
     /// The argmax over the words (no `<SOS>`/`<EOS>`), `l − 1` of them, then EOS.
     Words,
-    /// As `Words`, each word the argmax of its logits plus Gumbel noise drawn from the RNG.
-    SampledWords(&'r mut Rng),
+    /// As `Words`, each word the argmax of its logits plus Gumbel noise drawn from the RNG;
+    /// with `Some(lp)`, `lp: [B]` receives each sentence's log-probability under the word
+    /// softmax (the sum over its words).
+    SampledWords(&'r mut Rng, Option<&'r mut [f32]>),
+}
+
+/// What [`LanguageModel::straight_through`] records for a batch of sent sentences.
+#[derive(Clone, Copy, Debug)]
+pub struct Spoken {
+    /// The straight-through word rows `[l, B, V]`, time-major, the last a constant EOS.
+    pub tokens: Var,
+    /// Each sentence's log-probability under the word softmax, `[B]` (when asked for).
+    pub logp: Option<Var>,
+    /// The sum of each sentence's word entropies (given the words before), `[B]` (when asked
+    /// for).
+    pub entropy: Option<Var>,
 }
 
 /// Scratch of [`LanguageModel::encode_ids`], kept per thread so that encoding allocates
@@ -572,7 +586,18 @@ impl LanguageModel {
             if let Some(m) = mask {
                 logits = t.add(logits, m);
             }
-            if let Decode::SampledWords(rng) = &mut how {
+            if let Decode::SampledWords(_, Some(lp)) = &mut how {
+                // each row's log-sum-exp now, its chosen word's logit once drawn below
+                if s == 0 {
+                    lp.fill(0.0);
+                }
+                let lv = t.value(logits);
+                for (r, x) in lp.iter_mut().enumerate() {
+                    *x -= log_sum_exp(&lv[r * self.vocab..(r + 1) * self.vocab]) as f32;
+                }
+            }
+            let raw = logits;
+            if let Decode::SampledWords(rng, _) = &mut how {
                 // the Gumbel-max trick, drawn as `Tape::gumbel_softmax` draws its noise
                 let g = F32_SCRATCH.with(|g| {
                     let mut g = g.borrow_mut();
@@ -583,6 +608,12 @@ impl LanguageModel {
                 logits = t.add(logits, g);
             }
             let ids = t.argmax(logits);
+            if let Decode::SampledWords(_, Some(lp)) = &mut how {
+                let lv = t.value(raw);
+                for (r, &id) in t.ids_slice(ids).iter().enumerate() {
+                    lp[r] += lv[r * self.vocab + id as usize];
+                }
+            }
             let mut all_done = true;
             for (r, &id) in t.ids_slice(ids).iter().enumerate() {
                 let row = &mut out[r * l..(r + 1) * l];
@@ -654,7 +685,11 @@ impl LanguageModel {
     /// [`LanguageModel::generate_gumbel_with`] choose (dividing by the temperature does not
     /// move an argmax), but nothing differentiable is built: acting needs only the ids, and
     /// an update rebuilds the gradient path from them ([`LanguageModel::straight_through`]).
-    /// Writes `out: [B, l]` row-major, `l − 1` words then EOS.
+    /// Writes `out: [B, l]` row-major, `l − 1` words then EOS, and with `logp: Some([B])`
+    /// each sentence's log-probability `Σ_s log softmax(logits_s)[word_s]` (what
+    /// [`LanguageModel::straight_through`] returns for the same words and parameters: the
+    /// old log-probability of `mappo.message_pg`).
+    #[allow(clippy::too_many_arguments)]
     pub fn sample_words(
         &self,
         p: &Params,
@@ -662,9 +697,10 @@ impl LanguageModel {
         context: &[f32],
         l: usize,
         rng: &mut Rng,
+        logp: Option<&mut [f32]>,
         out: &mut [u32],
     ) {
-        self.greedy(p, tape, context, l, Decode::SampledWords(rng), out);
+        self.greedy(p, tape, context, l, Decode::SampledWords(rng, logp), out);
     }
 
     /// [`LanguageModel::generate_gumbel_with`] with hard (straight-through) samples, the
@@ -754,7 +790,9 @@ impl LanguageModel {
     /// word the listeners heard, which is all the rollout's own draw was known to satisfy.
     /// The next input is the row embedded by `onehot · table`. Returns `[l, B, V]` time-major
     /// rows, the last a constant EOS, differentiable w.r.t. `context: [B, C]`, the decoder and
-    /// its temperature head.
+    /// its temperature head; with `pg`, each sentence's log-probability under the word softmax
+    /// and the sum of its words' entropies too (`[B]` each, for `mappo.message_pg`).
+    #[allow(clippy::too_many_arguments)]
     pub fn straight_through(
         &self,
         t: &mut Tape,
@@ -763,7 +801,8 @@ impl LanguageModel {
         sent: &[u32],
         l: usize,
         rng: &mut Rng,
-    ) -> Var {
+        pg: bool,
+    ) -> Spoken {
         let b = t.shape(context).rows();
         let v = self.vocab;
         assert!(l > 0, "straight_through: empty sentences");
@@ -778,6 +817,7 @@ impl LanguageModel {
         let mut steps = Vec::with_capacity(l);
         let mut hard = vec![0.0f32; b * v];
         let mut noise = vec![0.0f32; b * v];
+        let spoken = pg.then(|| self.sentence_logp(t, &d, mask, context, sent, l));
         for s in 0..l - 1 {
             h = t.gru_cell(x, h, d.w_ih, d.w_hh, d.b_ih, d.b_hh);
             let logits = t.linear(h, d.out_w, d.out_b, Act::None);
@@ -806,7 +846,49 @@ impl LanguageModel {
         let eos = self.eos_rows(t, b);
         steps.push(t.reshape(eos, &[1, b * v]));
         let all = t.concat(&steps);
-        t.reshape(all, &[l, b, v])
+        Spoken {
+            tokens: t.reshape(all, &[l, b, v]),
+            logp: spoken.map(|s| s.0),
+            entropy: spoken.map(|s| s.1),
+        }
+    }
+
+    /// The log-probabilities `[B]` of the sent sentences `sent: [B, l]` under the word
+    /// softmax and the sums of their words' entropies `[B]`, teacher-forced on the sent words'
+    /// embeddings. A chain of its own, with the values of [`LanguageModel::straight_through`]'s:
+    /// there each next input is a straight-through row, whose gradient would carry the
+    /// previous word's soft-sample derivative into these terms, which do not depend on it.
+    fn sentence_logp(
+        &self,
+        t: &mut Tape,
+        d: &DecoderLeaves,
+        mask: Var,
+        context: Var,
+        sent: &[u32],
+        l: usize,
+    ) -> (Var, Var) {
+        let b = t.shape(context).rows();
+        let sos = push_ids(t, b, |_| SOS);
+        let mut x = t.embedding(d.emb, sos);
+        let mut h = context;
+        let (mut logp, mut entropy) = (None::<Var>, None::<Var>);
+        for s in 0..l - 1 {
+            h = t.gru_cell(x, h, d.w_ih, d.w_hh, d.b_ih, d.b_hh);
+            let logits = t.linear(h, d.out_w, d.out_b, Act::None);
+            let logits = t.add(logits, mask);
+            let lsm = t.log_softmax(logits);
+            let ids = push_ids(t, b, |r| sent[r * l + s]);
+            let lp = t.gather(lsm, ids);
+            let en = t.entropy(logits);
+            logp = Some(logp.map_or(lp, |acc| t.add(acc, lp)));
+            entropy = Some(entropy.map_or(en, |acc| t.add(acc, en)));
+            x = t.embedding(d.emb, ids);
+        }
+        // a one-slot sentence is EOS alone: probability 1, no entropy
+        let zeros = vec![0.0f32; b];
+        let logp = logp.unwrap_or_else(|| t.input(&zeros, &[b]));
+        let entropy = entropy.unwrap_or_else(|| t.input(&zeros, &[b]));
+        (logp, entropy)
     }
 
     /// The broadcasts of differentiable token rows: `tokens[i]` is agent `i`'s `[l, B, V]`
@@ -888,21 +970,18 @@ fn temperature(t: &mut Tape, w: Var, b: Option<Var>, h: Var) -> Var {
     t.exp(nl)
 }
 
+/// `ln Σ exp(x)` of a row, from its maximum (in f64).
+fn log_sum_exp(x: &[f32]) -> f64 {
+    let mx = x.iter().fold(f64::NEG_INFINITY, |a, &v| a.max(v as f64));
+    mx + x.iter().map(|&v| (v as f64 - mx).exp()).sum::<f64>().ln()
+}
+
 /// Gumbel noise `g` for one row of `logits` conditioned on `argmax(logits + g) = k`: the
 /// maximum `logits[k] + g[k]` is `Gumbel(logsumexp(logits))`, every other perturbed logit a
 /// `Gumbel(logits[i])` truncated below it, `−ln(e^{−M} + E·e^{−logits[i]})` with `E ~ Exp(1)`
 /// (computed in log space, so masked logits of −10⁴ stay finite).
 pub fn posterior_gumbel(logits: &[f32], k: usize, rng: &mut Rng, g: &mut [f32]) {
-    let mx = logits
-        .iter()
-        .fold(f64::NEG_INFINITY, |a, &x| a.max(x as f64));
-    let lse = mx
-        + logits
-            .iter()
-            .map(|&x| (x as f64 - mx).exp())
-            .sum::<f64>()
-            .ln();
-    let top = lse + gumbel_noise(rng);
+    let top = log_sum_exp(logits) + gumbel_noise(rng);
     for (i, (&th, gi)) in logits.iter().zip(g.iter_mut()).enumerate() {
         let th = th as f64;
         let x = if i == k {

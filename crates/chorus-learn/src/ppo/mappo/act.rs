@@ -153,20 +153,29 @@ impl Mappo {
                     }
                 }
                 if comm == Comm::EmergentDiscrete {
-                    // each speaker's sentence: Gumbel samples while training, greedy when not
+                    // each speaker's sentence: Gumbel samples while training, greedy when not;
+                    // with `message_pg` its log-probability is kept for the rollout
                     let gen = &mut self.gen;
                     gen.resize(e * l, 0);
+                    let pg = self.cfg.message_pg && !greedy;
+                    self.msg_logp.clear();
+                    self.msg_logp.resize(if pg { e * n } else { 0 }, 0.0);
+                    self.gen_logp.resize(e, 0.0);
                     for (i, &cv) in ctx.iter().enumerate() {
                         self.ctx.clear();
                         self.ctx.extend_from_slice(t.value(cv));
                         if greedy {
                             lm.generate_words(p, &mut self.gen_tape, &self.ctx, l, gen);
                         } else {
-                            lm.sample_words(p, &mut self.gen_tape, &self.ctx, l, rng, gen);
+                            let lp = pg.then_some(&mut self.gen_logp[..]);
+                            lm.sample_words(p, &mut self.gen_tape, &self.ctx, l, rng, lp, gen);
                         }
                         for r in 0..e {
                             let k = (r * n + i) * l;
                             self.msgs[k..k + l].copy_from_slice(&gen[r * l..(r + 1) * l]);
+                            if pg {
+                                self.msg_logp[r * n + i] = self.gen_logp[r];
+                            }
                         }
                     }
                 }

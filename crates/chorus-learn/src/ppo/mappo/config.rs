@@ -68,6 +68,14 @@ pub struct MappoConfig {
     pub eps_smooth: f64,
     /// Steps T over which ε decays (0: the run's frames, the code's default).
     pub eps_steps: u64,
+    /// Emergent-Discrete only: each speaker's sampled sentence is a second action with its
+    /// own clipped surrogate (a policy gradient on the words, as RIAL of Foerster et al.,
+    /// 2016), on the speaker's λ-returns less their rollout mean (not the GAE advantages: the
+    /// critics hear the sentence, so their value already credits it), and its words' entropy
+    /// joins the entropy bonus; the straight-through gradient through the listeners stays.
+    /// False (the default): the variant of the issue, whose speakers learn only through their
+    /// listeners. An error with any other `algo.comm`.
+    pub message_pg: bool,
 }
 
 impl Default for MappoConfig {
@@ -99,6 +107,7 @@ impl Default for MappoConfig {
             dynamic_weights_current: false,
             eps_smooth: 2.0,
             eps_steps: 0,
+            message_pg: false,
         }
     }
 }

@@ -151,6 +151,11 @@ pub struct Mappo {
     lang_je: Vec<f32>,
     lang_cx: Vec<f32>,
     gen: Vec<u32>,
+    /// Each speaker's sampled sentence's log-probability, `[E]` (`mappo.message_pg`).
+    gen_logp: Vec<f32>,
+    /// Those of every speaker at the latest acting step, `[E, N]` (empty unless sampled
+    /// under `mappo.message_pg`).
+    msg_logp: Vec<f32>,
     denorm: Vec<f32>,
     denorm_final: Vec<f32>,
     probs: Vec<f64>,
@@ -187,6 +192,15 @@ impl Mappo {
                 "algo.comm",
                 format!(
                     "`{}` needs a task with a language oracle (e.g. predator_prey)",
+                    comm.name()
+                ),
+            ));
+        }
+        if cfg.message_pg && comm != Comm::EmergentDiscrete {
+            return Err(invalid(
+                "mappo.message_pg",
+                format!(
+                    "a policy gradient on sampled words needs `emergent-discrete`, not `{}`",
                     comm.name()
                 ),
             ));
@@ -313,6 +327,8 @@ impl Mappo {
             lang_je: Vec::new(),
             lang_cx: Vec::new(),
             gen: Vec::new(),
+            gen_logp: Vec::new(),
+            msg_logp: Vec::new(),
             denorm: Vec::new(),
             denorm_final: Vec::new(),
             probs: Vec::new(),
@@ -348,6 +364,12 @@ impl Mappo {
     /// Updates done.
     pub fn updates(&self) -> u64 {
         self.updates
+    }
+
+    /// The log-probability of each speaker's sentence sampled at the latest acting step,
+    /// `[E, N]`: the rollout's old log-probabilities of `mappo.message_pg` (empty otherwise).
+    pub fn message_logp(&self) -> &[f32] {
+        &self.msg_logp
     }
 
     /// The message accuracy accumulated since the last call (and resets it).

@@ -72,6 +72,14 @@ pub struct Rollout {
     pub oracle: Vec<u32>,
     /// `[T, E, N, msg_len]` the messages actually sent (token variants).
     pub sent: Vec<u32>,
+    /// `[T, E, N]` the log-probabilities of the sent sentences when sampled (Emergent-Discrete
+    /// with `mappo.message_pg`; empty otherwise).
+    #[serde(default)]
+    pub msg_logp: Vec<f32>,
+    /// `[T, E, N]` the sentences' advantages (filled by [`Mappo::update`](super::Mappo::update)
+    /// under `mappo.message_pg`).
+    #[serde(default)]
+    pub msg_adv: Vec<f32>,
     /// Recurrent states at the rollout's start.
     pub h0: Hidden,
     /// `[T, E, N]` advantages (filled by [`Mappo::update`](super::Mappo::update)).
@@ -106,6 +114,8 @@ impl Rollout {
             final_values: vec![0.0; ten],
             oracle: vec![0; ten * msg_len],
             sent: vec![0; ten * msg_len],
+            msg_logp: Vec::new(),
+            msg_adv: Vec::new(),
             h0: Hidden::zeros(n, n_envs, hidden),
             adv: vec![0.0; ten],
             ret: vec![0.0; ten],

@@ -233,7 +233,7 @@ impl Mappo {
                 };
                 let cn = cns.get(i);
                 out.push(agent_terms(
-                    tp, p, nt, cn, cfg, comm, &mb, cont, i, msg, e, vn, sc,
+                    tp, p, nt, cn, cfg, comm, &mb, cont, i, msg, None, e, vn, sc,
                 ));
             }
             (out, copies)

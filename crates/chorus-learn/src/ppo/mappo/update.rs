@@ -36,6 +36,8 @@ pub(super) struct AgentScratch {
     pub(super) hm: Vec<f32>,
     pub(super) act: Vec<u32>,
     pub(super) f: [Vec<f32>; 4],
+    /// The sentences' old log-probabilities and advantages (`mappo.message_pg`).
+    pub(super) m: [Vec<f32>; 2],
     /// An Emergent-Continuous context's columns of the heard message's gradient, or the
     /// gradient rows of an agent's sampled joint-observation encodings.
     pub(super) ctx_grad: Vec<f32>,
@@ -147,7 +149,8 @@ pub(super) fn encode_agent(
 
 /// Records agent `i`'s policy and value heads on its encodings (and on the received message
 /// `msg`, when it has a communication encoder) and its PPO terms (eq. 2.51–2.52); normalises its
-/// returns with `vn` first when `value_norm`.
+/// returns with `vn` first when `value_norm`. `spoken`: its sent sentences' log-probabilities
+/// and entropies (`mappo.message_pg`).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn agent_terms(
     tp: &mut Tape,
@@ -160,6 +163,7 @@ pub(super) fn agent_terms(
     cont: Var,
     i: usize,
     msg: Option<Var>,
+    spoken: Option<(Var, Var)>,
     enc: Encoded,
     vn: &mut ValueNorm,
     sc: &mut AgentScratch,
@@ -216,9 +220,20 @@ pub(super) fn agent_terms(
     let lp = tp.log_softmax(logits);
     let acts = tp.ids(&sc.act);
     let logp = tp.gather(lp, acts);
-    let (surr, ratio) = clipped_surrogate(tp, logp, old_logp, adv, clip);
+    let (mut surr, ratio) = clipped_surrogate(tp, logp, old_logp, adv, clip);
+    let mut ent = tp.entropy(logits);
+    if let Some((sent_logp, sent_entropy)) = spoken {
+        // `mappo.message_pg`: the sentence is a second action of the speaker, with its own
+        // clipped surrogate on its own advantages (see `message_advantages`) and its words'
+        // entropy in the bonus
+        let [old_mlp, madv] = &mut sc.m;
+        gather(&roll.msg_logp, old_mlp);
+        gather(&roll.msg_adv, madv);
+        let (ms, _) = clipped_surrogate(tp, sent_logp, old_mlp, madv, clip);
+        surr = tp.add(surr, ms);
+        ent = tp.add(ent, sent_entropy);
+    }
     let actor = tp.scale(surr, -1.0);
-    let ent = tp.entropy(logits);
     let ent = tp.mean(ent);
     let clip_frac = tp
         .value(ratio)
@@ -310,6 +325,9 @@ impl Mappo {
             for a in &mut roll.adv {
                 *a = ((*a as f64 - m) / s) as f32;
             }
+        }
+        if self.cfg.message_pg && !roll.msg_logp.is_empty() {
+            message_advantages(&roll.ret, n, &mut roll.msg_adv);
         }
     }
 
@@ -440,7 +458,8 @@ impl Mappo {
         }
         let enc_joint: Vec<Var> = enc.iter().map(|e| e.joint).collect();
         let ctx: Vec<Var> = enc.iter().filter_map(|e| e.ctx).collect();
-        // the received message sequence [T·b, ·]
+        // the received message sequence [T·b, ·]; under `message_pg`, what each speaker said
+        let mut spoken = Vec::new();
         let msg = match comm {
             Comm::EmergentContinuous => Some(tp.concat(&ctx)),
             Comm::Observations => {
@@ -462,7 +481,12 @@ impl Mappo {
                         let k = (r * n + i) * ml;
                         own[r * ml..(r + 1) * ml].copy_from_slice(&self.msgs[k..k + ml]);
                     }
-                    toks.push(lm.straight_through(tp, p, cv, &own, ml, rng));
+                    let pg = self.cfg.message_pg;
+                    let sp = lm.straight_through(tp, p, cv, &own, ml, rng, pg);
+                    toks.push(sp.tokens);
+                    if let (Some(lp), Some(en)) = (sp.logp, sp.entropy) {
+                        spoken.push((lp, en));
+                    }
                 }
                 let (x, lengths) = lm.broadcast_rows(tp, &toks, &self.msgs, ml);
                 Some(lm.encode_onehot(tp, p, x, &lengths))
@@ -500,6 +524,7 @@ impl Mappo {
                 cont,
                 i,
                 msg,
+                spoken.get(i).copied(),
                 e,
                 vn,
                 &mut self.sc,
@@ -694,6 +719,29 @@ impl Mappo {
     }
 }
 
+/// The advantages of the sampled sentences under `mappo.message_pg`: each agent's λ-returns
+/// `ret: [T, E, N]` less their mean over the rollout, over their standard deviation.
+///
+/// Not the actions' GAE advantages: the critics read the messages heard at the same step,
+/// the speaker's own among them, so `V(s_t, m_t)` already holds what the sentence `m_t` is
+/// worth and `R_t − V(s_t, m_t)` gives the choice of sentence no credit on average. A
+/// baseline that does not depend on the sentence keeps its policy gradient unbiased; the
+/// rollout mean is the simplest one (REINFORCE with a constant baseline).
+pub(super) fn message_advantages(ret: &[f32], n: usize, out: &mut Vec<f32>) {
+    out.clear();
+    out.resize(ret.len(), 0.0);
+    let rows = ret.len() / n;
+    for i in 0..n {
+        let col = || (0..rows).map(|r| ret[r * n + i] as f64);
+        let m = col().sum::<f64>() / rows as f64;
+        let var = col().map(|x| (x - m).powi(2)).sum::<f64>() / rows as f64;
+        let s = var.sqrt() + 1e-5;
+        for r in 0..rows {
+            out[r * n + i] = ((ret[r * n + i] as f64 - m) / s) as f32;
+        }
+    }
+}
+
 /// Sets `items` to a uniform sample of `k` of `0..total` drawn without replacement, in draw
 /// order (the language losses' items).
 pub(super) fn sample_items(items: &mut Vec<u32>, total: usize, k: usize, rng: &mut Rng) {
@@ -710,5 +758,22 @@ fn partial_shuffle(xs: &mut [u32], k: usize, rng: &mut Rng) {
     for i in 0..k.min(n) {
         let j = i + rng.index(n - i);
         xs.swap(i, j);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::message_advantages;
+
+    /// Per agent column: returns 1, 3 (agent 0) and 10, 10 (agent 1) of two rows give
+    /// (x − mean)/(std + 1e-5): −1, 1 for agent 0 (mean 2, std 1) and 0, 0 for agent 1.
+    #[test]
+    fn message_advantages_are_per_agent_standardised_returns() {
+        let mut out = Vec::new();
+        message_advantages(&[1.0, 10.0, 3.0, 10.0], 2, &mut out);
+        let want = [-1.0 / (1.0 + 1e-5), 0.0, 1.0 / (1.0 + 1e-5), 0.0];
+        for (a, b) in out.iter().zip(want) {
+            assert!((a - b).abs() < 1e-6, "{out:?}");
+        }
     }
 }
