@@ -260,6 +260,19 @@ fn tiny_lang() -> LanguageConfig {
     }
 }
 
+/// The central finite difference of [`OnPolicyTrainer::probe_loss`] in parameter entry `j`
+/// (step 1e-3 relative, at least 1e-3).
+fn central_difference(tr: &mut OnPolicyTrainer, j: usize) -> f64 {
+    let x = tr.learner.params.data[j];
+    let h = 1e-3 * x.abs().max(1.0);
+    tr.learner.params.data[j] = x + h;
+    let lp = tr.probe_loss(4).unwrap().total_loss;
+    tr.learner.params.data[j] = x - h;
+    let lm = tr.probe_loss(4).unwrap().total_loss;
+    tr.learner.params.data[j] = x;
+    (lp - lm) / (2.0 * h as f64)
+}
+
 /// Central finite differences of [`OnPolicyTrainer::probe_loss`] on three entries of every
 /// parameter tensor against `grad`: `(entries checked, mismatches)`.
 fn fd_mismatches(
@@ -277,14 +290,7 @@ fn fd_mismatches(
     for (name, off, len) in &names {
         let step = (len / 3).max(1);
         for j in (*off..off + len).step_by(step).take(3) {
-            let x = tr.learner.params.data[j];
-            let h = 1e-3 * x.abs().max(1.0);
-            tr.learner.params.data[j] = x + h;
-            let lp = tr.probe_loss(4).unwrap().total_loss;
-            tr.learner.params.data[j] = x - h;
-            let lm = tr.probe_loss(4).unwrap().total_loss;
-            tr.learner.params.data[j] = x;
-            let num = (lp - lm) / (2.0 * h as f64);
+            let num = central_difference(tr, j);
             let ana = grad[j] as f64;
             checked += 1;
             if (num - ana).abs() > 3e-3 + 5e-2 * num.abs().max(ana.abs()) {
@@ -499,23 +505,12 @@ fn referential_trainer(
     lang: LanguageConfig,
     stop_after: u64,
 ) -> OnPolicyTrainer {
-    referential_trainer_with(comm, updates, lang, stop_after, K, 1)
+    referential_trainer_with(comm, updates, lang, stop_after, K, 1, |_| {})
 }
 
-/// [`referential_trainer`] on a game of `k ≤ 4` targets from `seed`.
+/// [`referential_trainer`] on a game of `k ≤ 4` targets from `seed`, with the MAPPO settings
+/// changed by `set`.
 fn referential_trainer_with(
-    comm: Comm,
-    updates: usize,
-    lang: LanguageConfig,
-    stop_after: u64,
-    k: usize,
-    seed: u64,
-) -> OnPolicyTrainer {
-    referential_trainer_cfg(comm, updates, lang, stop_after, k, seed, |_| {})
-}
-
-/// [`referential_trainer_with`] with the MAPPO settings changed by `set`.
-fn referential_trainer_cfg(
     comm: Comm,
     updates: usize,
     lang: LanguageConfig,
@@ -583,7 +578,8 @@ fn referential_game_needs_communication() {
 fn emergent_discrete_solves_the_two_target_referential_game() {
     let updates = 200;
     let score_eps = |comm, seed| {
-        let tr = referential_trainer_with(comm, updates, LanguageConfig::default(), 0, 2, seed);
+        let tr =
+            referential_trainer_with(comm, updates, LanguageConfig::default(), 0, 2, seed, |_| {});
         last_rollouts_score(tr, updates)
     };
     let score = |comm, seed| score_eps(comm, seed).0;
@@ -614,7 +610,7 @@ fn message_policy_gradient_solves_the_two_target_game() {
     let updates = 200;
     for seed in 1..=3 {
         let pg = |c: &mut MappoConfig| c.message_pg = true;
-        let tr = referential_trainer_cfg(
+        let tr = referential_trainer_with(
             Comm::EmergentDiscrete,
             updates,
             LanguageConfig::default(),
@@ -683,20 +679,10 @@ fn message_policy_gradient_matches_finite_differences() {
         .map(|i| (i.offset, i.len))
         .collect();
     assert!(decoder.len() >= 4, "{decoder:?}");
-    let fd = |tr: &mut OnPolicyTrainer, j: usize| {
-        let x = tr.learner.params.data[j];
-        let h = 1e-3 * x.abs().max(1.0);
-        tr.learner.params.data[j] = x + h;
-        let lp = tr.probe_loss(4).unwrap().total_loss;
-        tr.learner.params.data[j] = x - h;
-        let lm = tr.probe_loss(4).unwrap().total_loss;
-        tr.learner.params.data[j] = x;
-        (lp - lm) / (2.0 * h as f64)
-    };
     let (mut checked, mut bad, mut bad_wrong, mut nonzero) = (0, Vec::new(), 0, 0);
     for &(o, len) in &decoder {
         for j in (o..o + len).step_by((len / 3).max(1)).take(3) {
-            let num = fd(&mut on, j);
+            let num = central_difference(&mut on, j);
             let ana = delta[j] as f64;
             let tol = |a: f64| 3e-3 + 5e-2 * num.abs().max(a.abs());
             checked += 1;
@@ -707,7 +693,7 @@ fn message_policy_gradient_matches_finite_differences() {
             if (num - 1.3 * ana).abs() > tol(1.3 * ana) {
                 bad_wrong += 1;
             }
-            let without = fd(&mut off, j);
+            let without = central_difference(&mut off, j);
             assert!(without.abs() < 1e-6, "entry {j}: {without}");
         }
     }
