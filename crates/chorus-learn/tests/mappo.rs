@@ -604,7 +604,8 @@ fn emergent_discrete_solves_the_two_target_referential_game() {
 /// `mappo.message_pg` (a policy gradient on the sampled words besides the straight-through
 /// gradient): Emergent-Discrete solves the 2-target game on each of seeds 1–3, the last 5 of
 /// 200 rollouts ≥ 0.9 (measured 1.000 each, where the straight-through speaker alone scores
-/// 0.96–0.98, the test above). With any other variant the setting is an error naming it.
+/// 0.96–0.98, the test above). With any other variant the setting is an error naming it, and
+/// so is an update on a rollout that holds no sentence log-probabilities.
 #[test]
 fn message_policy_gradient_solves_the_two_target_game() {
     let updates = 200;
@@ -639,6 +640,25 @@ fn message_policy_gradient_solves_the_two_target_game() {
     let err = OnPolicyTrainer::new(|| Ok(Box::new(Referential::with_targets(2))), &setup)
         .err()
         .expect("message_pg with Language is refused")
+        .to_string();
+    assert!(err.contains("mappo.message_pg"), "{err}");
+    // an update on a rollout collected without the sentences' log-probabilities is an error,
+    // not an out-of-bounds read
+    let mut tr = referential_trainer_with(
+        Comm::EmergentDiscrete,
+        1,
+        LanguageConfig::default(),
+        0,
+        2,
+        1,
+        |c| c.message_pg = true,
+    );
+    let layout = tr.learner.layout().clone();
+    let mut roll = chorus_learn::ppo::mappo::Rollout::new(1, 4, &layout, 16, 2);
+    let err = tr
+        .learner
+        .update(&mut roll, 0, &mut chorus_rng::Rng::new(1))
+        .expect_err("a rollout without sentence log-probabilities is refused")
         .to_string();
     assert!(err.contains("mappo.message_pg"), "{err}");
 }

@@ -498,22 +498,39 @@ impl LanguageModel {
             .max()
             .unwrap_or(0)
             .max(1);
-        let inputs = push_ids(t, lm * b, |k| {
+        let logits = self.teacher_forced(t, p, context, targets, l, lm);
+        let logp = t.log_softmax(logits);
+        let tg = push_ids(t, lm * b, |k| targets[(k % b) * l + k / b]);
+        t.nll(logp, tg, Some(PAD))
+    }
+
+    /// The decoder's logits `[steps·B, V]` (time-major rows `s·B + r`) from `context: [B, C]`,
+    /// teacher-forced on `sentences: [B, l]`: step 0 reads `<SOS>`, step `s` the sentence's
+    /// token `s − 1`, in one GRU unroll.
+    fn teacher_forced(
+        &self,
+        t: &mut Tape,
+        p: &Params,
+        context: Var,
+        sentences: &[u32],
+        l: usize,
+        steps: usize,
+    ) -> Var {
+        let cs = t.shape(context);
+        let (b, c) = (cs.rows(), cs.last());
+        let inputs = push_ids(t, steps * b, |k| {
             let (s, r) = (k / b, k % b);
             if s == 0 {
                 SOS
             } else {
-                targets[r * l + s - 1]
+                sentences[r * l + s - 1]
             }
         });
         let x = self.embedding.forward(t, p, inputs);
-        let x = t.reshape(x, &[lm, b, self.cfg.embed_dim]);
+        let x = t.reshape(x, &[steps, b, self.cfg.embed_dim]);
         let hs = self.dec_gru.forward(t, p, x, context, None);
-        let hs = t.reshape(hs, &[lm * b, c]);
-        let logits = self.dec_out.forward(t, p, hs, Act::None);
-        let logp = t.log_softmax(logits);
-        let tg = push_ids(t, lm * b, |k| targets[(k % b) * l + k / b]);
-        t.nll(logp, tg, Some(PAD))
+        let hs = t.reshape(hs, &[steps * b, c]);
+        self.dec_out.forward(t, p, hs, Act::None)
     }
 
     fn decoder_leaves(&self, t: &mut Tape, p: &Params) -> DecoderLeaves {
@@ -576,6 +593,9 @@ impl LanguageModel {
         let d = self.decoder_leaves(t, p);
         let mask = words.then(|| self.word_mask(t, b));
         let mut h = t.input(context, &[b, c]);
+        if let Decode::SampledWords(_, Some(lp)) = &mut how {
+            lp.fill(0.0);
+        }
         let sos = push_ids(t, b, |_| SOS);
         let mut x = t.embedding(d.emb, sos);
         // with words only, no sentence ends early (EOS cannot be chosen)
@@ -585,16 +605,6 @@ impl LanguageModel {
             let mut logits = t.linear(h, d.out_w, d.out_b, Act::None);
             if let Some(m) = mask {
                 logits = t.add(logits, m);
-            }
-            if let Decode::SampledWords(_, Some(lp)) = &mut how {
-                // each row's log-sum-exp now, its chosen word's logit once drawn below
-                if s == 0 {
-                    lp.fill(0.0);
-                }
-                let lv = t.value(logits);
-                for (r, x) in lp.iter_mut().enumerate() {
-                    *x -= log_sum_exp(&lv[r * self.vocab..(r + 1) * self.vocab]) as f32;
-                }
             }
             let raw = logits;
             if let Decode::SampledWords(rng, _) = &mut how {
@@ -609,9 +619,11 @@ impl LanguageModel {
             }
             let ids = t.argmax(logits);
             if let Decode::SampledWords(_, Some(lp)) = &mut how {
-                let lv = t.value(raw);
+                // log softmax of the drawn word, from the logits before the noise
+                let (lv, v) = (t.value(raw), self.vocab);
                 for (r, &id) in t.ids_slice(ids).iter().enumerate() {
-                    lp[r] += lv[r * self.vocab + id as usize];
+                    let row = &lv[r * v..(r + 1) * v];
+                    lp[r] = (lp[r] - log_sum_exp(row) as f32) + row[id as usize];
                 }
             }
             let mut all_done = true;
@@ -817,7 +829,7 @@ impl LanguageModel {
         let mut steps = Vec::with_capacity(l);
         let mut hard = vec![0.0f32; b * v];
         let mut noise = vec![0.0f32; b * v];
-        let spoken = pg.then(|| self.sentence_logp(t, &d, mask, context, sent, l));
+        let spoken = pg.then(|| self.sentence_logp(t, p, context, sent, l));
         for s in 0..l - 1 {
             h = t.gru_cell(x, h, d.w_ih, d.w_hh, d.b_ih, d.b_hh);
             let logits = t.linear(h, d.out_w, d.out_b, Act::None);
@@ -853,42 +865,43 @@ impl LanguageModel {
         }
     }
 
-    /// The log-probabilities `[B]` of the sent sentences `sent: [B, l]` under the word
-    /// softmax and the sums of their words' entropies `[B]`, teacher-forced on the sent words'
-    /// embeddings. A chain of its own, with the values of [`LanguageModel::straight_through`]'s:
-    /// there each next input is a straight-through row, whose gradient would carry the
-    /// previous word's soft-sample derivative into these terms, which do not depend on it.
+    /// The log-probabilities `[B]` of the sent sentences `sent: [B, l]` (`l − 1` words, then
+    /// EOS) under the word softmax and the sums of their words' entropies `[B]`,
+    /// [`LanguageModel::teacher_forced`] on the sent words. Not from
+    /// [`LanguageModel::straight_through`]'s own steps (the same values): there each next input
+    /// is a straight-through row, whose gradient would carry the previous word's soft-sample
+    /// derivative into these terms, which do not depend on it.
     fn sentence_logp(
         &self,
         t: &mut Tape,
-        d: &DecoderLeaves,
-        mask: Var,
+        p: &Params,
         context: Var,
         sent: &[u32],
         l: usize,
     ) -> (Var, Var) {
         let b = t.shape(context).rows();
-        let sos = push_ids(t, b, |_| SOS);
-        let mut x = t.embedding(d.emb, sos);
-        let mut h = context;
-        let (mut logp, mut entropy) = (None::<Var>, None::<Var>);
-        for s in 0..l - 1 {
-            h = t.gru_cell(x, h, d.w_ih, d.w_hh, d.b_ih, d.b_hh);
-            let logits = t.linear(h, d.out_w, d.out_b, Act::None);
-            let logits = t.add(logits, mask);
-            let lsm = t.log_softmax(logits);
-            let ids = push_ids(t, b, |r| sent[r * l + s]);
-            let lp = t.gather(lsm, ids);
-            let en = t.entropy(logits);
-            logp = Some(logp.map_or(lp, |acc| t.add(acc, lp)));
-            entropy = Some(entropy.map_or(en, |acc| t.add(acc, en)));
-            x = t.embedding(d.emb, ids);
+        let words = l - 1;
+        if words == 0 {
+            // a one-slot sentence is EOS alone: probability 1, no entropy
+            let zeros = vec![0.0f32; b];
+            return (t.input(&zeros, &[b]), t.input(&zeros, &[b]));
         }
-        // a one-slot sentence is EOS alone: probability 1, no entropy
-        let zeros = vec![0.0f32; b];
-        let logp = logp.unwrap_or_else(|| t.input(&zeros, &[b]));
-        let entropy = entropy.unwrap_or_else(|| t.input(&zeros, &[b]));
-        (logp, entropy)
+        let logits = self.teacher_forced(t, p, context, sent, l, words);
+        let mask = self.word_mask(t, words * b);
+        let logits = t.add(logits, mask);
+        let lsm = t.log_softmax(logits);
+        let ids = push_ids(t, words * b, |k| sent[(k % b) * l + k / b]);
+        let lp = t.gather(lsm, ids);
+        let en = t.entropy(logits);
+        // time-major rows s·B + r to one row of `words` per sentence, summed
+        let by_sentence = push_ids(t, words * b, |k| ((k % words) * b + k / words) as u32);
+        let per_sentence = |t: &mut Tape, x: Var| {
+            let x = t.reshape(x, &[words * b, 1]);
+            let x = t.gather_rows(x, by_sentence);
+            let x = t.reshape(x, &[b, words]);
+            t.sum_last(x)
+        };
+        (per_sentence(t, lp), per_sentence(t, en))
     }
 
     /// The broadcasts of differentiable token rows: `tokens[i]` is agent `i`'s `[l, B, V]`

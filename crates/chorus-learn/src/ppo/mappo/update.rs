@@ -11,7 +11,7 @@ use super::losses::{clipped_surrogate, language_losses, mean_of, value_loss, wei
 use super::nets::{CommNets, Nets};
 use super::{Comm, Mappo, MappoConfig, MappoLayout, MappoStats, Rollout};
 use crate::comm::language::broadcast_batch;
-use crate::error::LearnError;
+use crate::error::{invalid, LearnError};
 use crate::ppo::gae::{gae, GaeInput};
 use crate::ppo::value_norm::ValueNorm;
 
@@ -314,19 +314,12 @@ impl Mappo {
         );
         debug_assert_eq!(roll.adv.len(), t_len * k);
         if self.cfg.adv_norm {
-            let m = roll.adv.iter().map(|&a| a as f64).sum::<f64>() / roll.adv.len() as f64;
-            let var = roll
-                .adv
-                .iter()
-                .map(|&a| (a as f64 - m).powi(2))
-                .sum::<f64>()
-                / roll.adv.len() as f64;
-            let s = var.sqrt() + 1e-5;
+            let (m, s) = mean_and_scale(roll.adv.iter().copied());
             for a in &mut roll.adv {
                 *a = ((*a as f64 - m) / s) as f32;
             }
         }
-        if self.cfg.message_pg && !roll.msg_logp.is_empty() {
+        if self.cfg.message_pg {
             message_advantages(&roll.ret, n, &mut roll.msg_adv);
         }
     }
@@ -418,6 +411,12 @@ impl Mappo {
         }
         let gather_msgs =
             |src: &[u32], out: &mut Vec<u32>| gather_msgs(src, t_len, envs, e_all, n, ml, out);
+        if self.cfg.message_pg && roll.msg_logp.len() != roll.logp.len() {
+            return Err(invalid(
+                "mappo.message_pg",
+                "the rollout holds no sentence log-probabilities (collect it with this setting on)",
+            ));
+        }
         let from_dataset = self.dataset.as_ref().is_some_and(|d| !d.is_empty());
         if self.agent_parallel
             && Self::agents_split(comm, share, from_dataset)
@@ -732,14 +731,20 @@ pub(super) fn message_advantages(ret: &[f32], n: usize, out: &mut Vec<f32>) {
     out.resize(ret.len(), 0.0);
     let rows = ret.len() / n;
     for i in 0..n {
-        let col = || (0..rows).map(|r| ret[r * n + i] as f64);
-        let m = col().sum::<f64>() / rows as f64;
-        let var = col().map(|x| (x - m).powi(2)).sum::<f64>() / rows as f64;
-        let s = var.sqrt() + 1e-5;
+        let (m, s) = mean_and_scale(ret.iter().skip(i).step_by(n).copied());
         for r in 0..rows {
             out[r * n + i] = ((ret[r * n + i] as f64 - m) / s) as f32;
         }
     }
+}
+
+/// The mean of `xs` and their standard deviation + 1e-5, the scale of the advantage
+/// normalisations (in f64).
+fn mean_and_scale(xs: impl Iterator<Item = f32> + Clone) -> (f64, f64) {
+    let len = xs.clone().count() as f64;
+    let m = xs.clone().map(|x| x as f64).sum::<f64>() / len;
+    let var = xs.map(|x| (x as f64 - m).powi(2)).sum::<f64>() / len;
+    (m, var.sqrt() + 1e-5)
 }
 
 /// Sets `items` to a uniform sample of `k` of `0..total` drawn without replacement, in draw
